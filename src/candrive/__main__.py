@@ -1,0 +1,3 @@
+from candrive.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,54 @@
+"""The exception tree: one root, a few narrow subclasses, each with its exit code.
+
+Every error renders as the contract's one-line form ``<file>: <key or line>: <what>``;
+the CLI prefixes ``candrive:``.
+"""
+
+from __future__ import annotations
+
+import os
+
+EX_DATAERR = 65
+EX_NOINPUT = 66
+EX_CONFIG = 78
+
+
+class CandriveError(Exception):
+    """Root of every error candrive raises on purpose."""
+
+    exit_code = 1
+
+    def __init__(
+        self, message: str, *, file: str | os.PathLike[str] | None = None, where: str | None = None
+    ) -> None:
+        self.message = message
+        self.file = None if file is None else os.fspath(file)
+        self.where = where
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = [p for p in (self.file, self.where) if p]
+        parts.append(self.message)
+        return ": ".join(parts)
+
+
+class ConfigError(CandriveError):
+    """A bad config file or DBC: fails at start-up, exit 78 (EX_CONFIG)."""
+
+    exit_code = EX_CONFIG
+
+
+class DataError(CandriveError):
+    """Unparseable input data (a log line), exit 65 (EX_DATAERR)."""
+
+    exit_code = EX_DATAERR
+
+
+class InputMissingError(CandriveError):
+    """An input file that does not exist, exit 66 (EX_NOINPUT)."""
+
+    exit_code = EX_NOINPUT
+
+
+class KinematicsError(CandriveError, ValueError):
+    """An argument outside the domain of a kinematics equation (e.g. |φ| ≥ π/2)."""

@@ -1,0 +1,72 @@
+"""Compensated summation, scalar and batch.
+
+A day of 100 Hz odometry is ~10⁷ position increments added to coordinates that may be
+kilometres from the origin; naive float summation loses ~n·ε·|x| to rounding.  Neumaier's
+variant of Kahan summation keeps the lost low-order part in a second float.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+_BLOCK = 256
+
+
+class NeumaierSum:
+    """A running sum with Neumaier compensation; ``value`` is the sum rounded once."""
+
+    __slots__ = ("c", "s")
+
+    def __init__(self, start: float = 0.0) -> None:
+        self.s = float(start)
+        self.c = 0.0
+
+    def add(self, v: float) -> None:
+        s = self.s
+        t = s + v
+        if abs(s) >= abs(v):
+            self.c += (s - t) + v
+        else:
+            self.c += (v - t) + s
+        self.s = t
+
+    def reset(self, start: float = 0.0) -> None:
+        self.s = float(start)
+        self.c = 0.0
+
+    @property
+    def value(self) -> float:
+        return self.s + self.c
+
+
+def compensated_cumsum(acc: NeumaierSum, increments: npt.ArrayLike) -> FloatArray:
+    """Running totals ``acc + Σ increments[:i+1]`` for every i, advancing ``acc``.
+
+    Two levels: a plain ``np.cumsum`` inside blocks of 256 (its error is relative to
+    the block's own small partial sums, not to the offset), and the block totals added
+    to the Neumaier accumulator, so the result matches a per-element Neumaier loop to a
+    few ulps of the increments, independent of how far from zero the total is.
+    """
+    inc = np.asarray(increments, dtype=np.float64)
+    n = inc.shape[0]
+    out = np.empty(n, dtype=np.float64)
+    if n == 0:
+        return out
+    nblocks = -(-n // _BLOCK)
+    padded = np.zeros(nblocks * _BLOCK, dtype=np.float64)
+    padded[:n] = inc
+    blocks = padded.reshape(nblocks, _BLOCK)
+    within = np.cumsum(blocks, axis=1)
+    offsets = np.empty(nblocks, dtype=np.float64)
+    comps = np.empty(nblocks, dtype=np.float64)
+    totals = within[:, -1].tolist()
+    for i, tot in enumerate(totals):
+        offsets[i] = acc.s
+        comps[i] = acc.c
+        acc.add(tot)
+    rows = (offsets[:, None] + (within + comps[:, None])).reshape(-1)
+    out[:] = rows[:n]
+    return out

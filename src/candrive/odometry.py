@@ -1,0 +1,765 @@
+"""Odometry: feedback samples → pose, in integer-count, fixed-point-safe form.
+
+The rules (baseline, updates, zero-order hold, gaps, glitches, time going backwards) are
+those of ``INTERFACES.md``, section Conventions, followed to the letter so that a replay
+is reproducible to the last digit.  In short, for the differential robot:
+
+* Encoder counters are integers of ``counter_bits`` bits.  Every increment is the
+  difference modulo 2**bits mapped into the signed range (:func:`wrap_increment`), so
+  wrap-around works in both directions.  Cumulative counts are Python ints.
+* The heading is θ = θ₀ + (N_r − N_l)·step/l from the cumulative integer difference
+  (seed eq. 14 summed exactly), never a sum of float increments.
+* The position is a compensated (Neumaier) sum of chord-form arc steps (eqs. 12–15).
+* The plausibility gate: ``limit = floor(1.5·v_max·max(dt_us, cycle_us)·1e-6/step) + 2``;
+  an increment beyond it is a glitch, kept as a candidate that tells a corrupted frame
+  (forgotten, no motion lost) from a counter reset (the candidate becomes the baseline,
+  only its own interval is lost).
+
+For the articulated machine the interval since the previous accepted frame is integrated
+with the previous frame's speed and joint angle (zero-order hold, as in the seed's
+algorithm), with the distance carried as integer raw speed × integer microseconds.
+
+Every class has a per-frame path (``feed*``) and a numpy batch path (``feed_batch*``)
+that advance the same state, so a log can be processed in chunks and either path picks
+up where the other stopped.  Nothing here reads a clock: timestamps are arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+
+from candrive.kinematics.angles import wrap_angle, wrap_angle_batch
+from candrive.kinematics.arc import Pose, chord_delta, chord_delta_batch, sinc_batch
+from candrive.numerics import NeumaierSum, compensated_cumsum
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+
+class Outcome(Enum):
+    """What odometry made of one feedback sample."""
+
+    UPDATE = "update"  # integrated (or the baseline): an odometry update was produced
+    PENDING = "pending"  # accepted, waiting for the other side (two messages)
+    GLITCH = "glitch"  # implausible increment: rejected, kept as candidate
+    NON_MONOTONIC = "non_monotonic"  # not later than the side's previous accepted frame
+
+
+def wrap_increment(new_raw: int, old_raw: int, bits: int) -> int:
+    """The signed increment from ``old_raw`` to ``new_raw`` of a ``bits``-bit counter.
+
+    The difference modulo 2**bits mapped into [−2**(bits−1), 2**(bits−1)); it works for
+    signed and unsigned raw values alike and across the wrap in either direction.
+    """
+    modulus = 1 << bits
+    d = (new_raw - old_raw) % modulus
+    return d - modulus if d >= modulus >> 1 else d
+
+
+def wrap_increment_batch(new_raw: IntArray, old_raw: IntArray, bits: int) -> IntArray:
+    """Vectorized :func:`wrap_increment` for int64 arrays (bits ≤ 64).
+
+    The int64 subtraction wraps modulo 2**64; shifting the low ``bits`` bits to the top
+    and arithmetic-shifting them back is the same residue mapped into the signed range.
+    """
+    shift = np.int64(64 - bits)
+    d = np.subtract(new_raw, old_raw, dtype=np.int64)
+    return (d << shift) >> shift
+
+
+def glitch_limit(
+    max_wheel_speed_mps: float, dt_us: int, cycle_us: int, meters_per_count: float
+) -> int:
+    """The contract's plausibility limit on |Δcounts| over an interval of ``dt_us``."""
+    return (
+        math.floor(1.5 * max_wheel_speed_mps * max(dt_us, cycle_us) * 1e-6 / meters_per_count) + 2
+    )
+
+
+def _glitch_limit_batch(
+    max_wheel_speed_mps: float, dt_us: IntArray, cycle_us: int, meters_per_count: float
+) -> IntArray:
+    # The same IEEE operations in the same order as glitch_limit, elementwise.
+    span = np.maximum(dt_us, cycle_us).astype(np.float64)
+    lim = np.floor(1.5 * max_wheel_speed_mps * span * 1e-6 / meters_per_count)
+    return lim.astype(np.int64) + 2
+
+
+@dataclass(frozen=True, slots=True)
+class DiffGeometry:
+    """Geometry and limits of a differential robot."""
+
+    wheel_separation_m: float  # l, between the wheel contact points
+    meters_per_count: float  # step, wheel travel per encoder count
+    max_wheel_speed_mps: float  # plausibility gate
+    counter_bits: int = 32  # width of the encoder counters (from the DBC signal)
+
+
+@dataclass(slots=True)
+class OdometryStats:
+    """Counters kept by an odometry object."""
+
+    updates: int = 0
+    glitches: int = 0
+    non_monotonic: int = 0
+    gaps: int = 0
+    counter_resets: int = 0
+
+
+@dataclass(slots=True)
+class BatchResult:
+    """The updates produced by a batch call, in order (one CSV row each)."""
+
+    t_us: IntArray
+    x: FloatArray
+    y: FloatArray
+    theta: FloatArray  # wrapped to (−π, π]
+    frame_outcomes: npt.NDArray[np.int8]  # per input frame: 0 update/pending, 1 glitch, 2 non-mono
+
+    @classmethod
+    def empty(cls, nframes: int = 0) -> BatchResult:
+        return cls(
+            np.empty(0, np.int64), np.empty(0), np.empty(0), np.empty(0), np.zeros(nframes, np.int8)
+        )
+
+
+OUT_OK, OUT_GLITCH, OUT_NONMONO = 0, 1, 2
+
+
+class _Side:
+    """Gate state of one encoder counter (two-message mode)."""
+
+    __slots__ = ("base_raw", "base_t", "cand_raw", "cand_t", "last_t", "pend_raw", "pend_t")
+
+    def __init__(self) -> None:
+        self.base_raw = 0
+        self.base_t = 0
+        self.last_t: int | None = None  # the side's previous accepted frame
+        self.pend_raw: int | None = None  # latest accepted value since the last update
+        self.pend_t = 0
+        self.cand_raw: int | None = None  # glitch candidate
+        self.cand_t = 0
+
+
+class VelocityEstimator:
+    """Linear and angular velocity from counts over a window of frame timestamps.
+
+    Differencing single frames turns timestamp jitter into velocity spikes; the window
+    spans the newest sample and the newest sample at least ``window_us`` older than it.
+    """
+
+    __slots__ = ("_samples", "window_us")
+
+    def __init__(self, window_us: int) -> None:
+        self.window_us = window_us
+        self._samples: deque[tuple[int, float, float]] = deque()
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+    def push(self, t_us: int, distance_m: float, heading_rad: float) -> None:
+        """Add a sample of cumulative signed distance and unwrapped heading."""
+        s = self._samples
+        s.append((t_us, distance_m, heading_rad))
+        while len(s) > 2 and t_us - s[1][0] >= self.window_us:
+            s.popleft()
+
+    def velocity(self) -> tuple[float, float]:
+        """(v m/s, ω rad/s) over the window; (0, 0) with fewer than two samples."""
+        s = self._samples
+        if len(s) < 2:
+            return 0.0, 0.0
+        t0, d0, h0 = s[0]
+        t1, d1, h1 = s[-1]
+        dt = (t1 - t0) * 1e-6
+        return (d1 - d0) / dt, (h1 - h0) / dt
+
+
+class DiffOdometry:
+    """Differential-drive odometry from absolute encoder counters.
+
+    ``split=False``: both counts arrive in one message, fed with :meth:`feed`.
+    ``split=True``: one message per wheel, fed with :meth:`feed_side`; updates happen when
+    both sides hold values newer than the last update (the contract's pairing rule).
+    """
+
+    def __init__(
+        self,
+        geometry: DiffGeometry,
+        *,
+        cycle_us: int,
+        feedback_timeout_us: int,
+        split: bool = False,
+        start: Pose = Pose(0.0, 0.0, 0.0),
+        velocity_window_us: int = 100_000,
+    ) -> None:
+        if geometry.wheel_separation_m <= 0 or geometry.meters_per_count <= 0:
+            raise ValueError("wheel_separation_m and meters_per_count must be > 0")
+        if not 2 <= geometry.counter_bits <= 64:
+            raise ValueError("counter_bits must lie in [2, 64]")
+        self.geometry = geometry
+        self.cycle_us = int(cycle_us)
+        self.feedback_timeout_us = int(feedback_timeout_us)
+        self.split = split
+        self.stats = OdometryStats()
+        self._step = geometry.meters_per_count
+        self._l = geometry.wheel_separation_m
+        self._bits = geometry.counter_bits
+        self._vmax = geometry.max_wheel_speed_mps
+        # cumulative integer counts since the start (never reset) and at the last set_pose
+        self._n_l = 0
+        self._n_r = 0
+        self._d_origin = 0
+        self._theta0 = start.theta
+        self._x = NeumaierSum(start.x)
+        self._y = NeumaierSum(start.y)
+        self._dist = NeumaierSum()
+        self._signed_dist = NeumaierSum()
+        self._last_update_t: int | None = None
+        # one-message gate state
+        self._base: tuple[int, int, int] | None = None  # (t_us, raw_l, raw_r)
+        self._cand: tuple[int, int, int] | None = None
+        # two-message gate state
+        self._sides = (_Side(), _Side())
+        self._started = False
+        self.velocity_estimator = VelocityEstimator(velocity_window_us)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def has_baseline(self) -> bool:
+        return self._last_update_t is not None
+
+    @property
+    def last_update_t_us(self) -> int | None:
+        return self._last_update_t
+
+    @property
+    def theta_unwrapped(self) -> float:
+        """θ₀ + (N_r − N_l)·step/l from the exact integer difference (eq. 14, summed)."""
+        return self._theta0 + (self._n_r - self._n_l - self._d_origin) * self._step / self._l
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self._x.value, self._y.value, wrap_angle(self.theta_unwrapped))
+
+    @property
+    def distance_m(self) -> float:
+        """Total |arc length| travelled by the axle midpoint."""
+        return self._dist.value
+
+    @property
+    def counts(self) -> tuple[int, int]:
+        """Cumulative (N_l, N_r) since the start, as exact integers."""
+        return self._n_l, self._n_r
+
+    def velocity(self) -> tuple[float, float]:
+        return self.velocity_estimator.velocity()
+
+    def last_raw(self) -> tuple[int, int] | None:
+        """The raw counter values of the last update (for the pose file)."""
+        if self.split:
+            a, b = self._sides
+            return (a.base_raw, b.base_raw) if self._started else None
+        return None if self._base is None else (self._base[1], self._base[2])
+
+    def set_pose(self, pose: Pose) -> None:
+        """Replace the pose (SET_POSE / RESET_POSE); the counter baseline is kept."""
+        self._x.reset(pose.x)
+        self._y.reset(pose.y)
+        self._theta0 = pose.theta
+        self._d_origin = self._n_r - self._n_l
+        self.velocity_estimator.clear()
+
+    def new_baseline(self) -> None:
+        """Forget the counter baseline (a new log file): nothing is integrated across it."""
+        self._base = None
+        self._cand = None
+        self._sides = (_Side(), _Side())
+        self._started = False
+        self._last_update_t = None
+        self.velocity_estimator.clear()
+
+    # ------------------------------------------------------------------ integration
+    def _emit(self, t_us: int, n_l: int, n_r: int) -> None:
+        """Integrate increments (n_l, n_r) as one update at ``t_us`` (eqs. 12–15)."""
+        step, l = self._step, self._l
+        d_prev = self._n_r - self._n_l - self._d_origin
+        self._n_l += n_l
+        self._n_r += n_r
+        d_new = d_prev + (n_r - n_l)
+        if n_l or n_r:
+            d = (n_l + n_r) * step * 0.5
+            mid = self._theta0 + (d_prev + d_new) * step / l * 0.5
+            half = (n_r - n_l) * step / l * 0.5
+            dx, dy = chord_delta(d, mid, half)
+            self._x.add(dx)
+            self._y.add(dy)
+            self._dist.add(abs(d))
+            self._signed_dist.add(d)
+        st = self.stats
+        last = self._last_update_t
+        if last is not None and t_us - last > self.feedback_timeout_us:
+            st.gaps += 1
+            self.velocity_estimator.clear()
+        self._last_update_t = t_us
+        st.updates += 1
+        self.velocity_estimator.push(t_us, self._signed_dist.value, self.theta_unwrapped)
+
+    def _limit(self, dt_us: int) -> int:
+        return glitch_limit(self._vmax, dt_us, self.cycle_us, self._step)
+
+    # ------------------------------------------------------------------ one message
+    def _gate(self, t_us: int, raw_l: int, raw_r: int) -> tuple[Outcome, int, int]:
+        """The one-message plausibility gate; returns the increments to integrate."""
+        base = self._base
+        if base is None:
+            self._base = (t_us, raw_l, raw_r)
+            self._cand = None
+            return Outcome.UPDATE, 0, 0
+        bt, bl, br = base
+        if t_us <= bt:
+            self.stats.non_monotonic += 1
+            return Outcome.NON_MONOTONIC, 0, 0
+        bits = self._bits
+        n_l = wrap_increment(raw_l, bl, bits)
+        n_r = wrap_increment(raw_r, br, bits)
+        lim = self._limit(t_us - bt)
+        if abs(n_l) <= lim and abs(n_r) <= lim:
+            self._cand = None
+            self._base = (t_us, raw_l, raw_r)
+            return Outcome.UPDATE, n_l, n_r
+        cand = self._cand
+        if cand is not None and t_us > cand[0]:
+            ct, cl, cr = cand
+            c_l = wrap_increment(raw_l, cl, bits)
+            c_r = wrap_increment(raw_r, cr, bits)
+            lim_c = self._limit(t_us - ct)
+            if abs(c_l) <= lim_c and abs(c_r) <= lim_c:
+                # counter reset: the candidate was real; only its own interval is lost
+                self.stats.counter_resets += 1
+                self._cand = None
+                self._base = (t_us, raw_l, raw_r)
+                return Outcome.UPDATE, c_l, c_r
+        self._cand = (t_us, raw_l, raw_r)
+        self.stats.glitches += 1
+        return Outcome.GLITCH, 0, 0
+
+    def feed(self, t_us: int, raw_l: int, raw_r: int) -> Outcome:
+        """Feed one frame carrying both raw counter values, stamped ``t_us`` (µs)."""
+        outcome, n_l, n_r = self._gate(t_us, raw_l, raw_r)
+        if outcome is Outcome.UPDATE:
+            self._emit(t_us, n_l, n_r)
+        return outcome
+
+    # ------------------------------------------------------------------ two messages
+    def _gate_side(self, side_index: int, t_us: int, raw: int) -> tuple[Outcome, int, int, int]:
+        """The per-side gate; returns (outcome, n_l, n_r, t_update) when an update forms."""
+        side = self._sides[side_index]
+        if side.last_t is not None and t_us <= side.last_t:
+            self.stats.non_monotonic += 1
+            return Outcome.NON_MONOTONIC, 0, 0, 0
+        if self._started:
+            bits = self._bits
+            inc = wrap_increment(raw, side.base_raw, bits)
+            if abs(inc) > self._limit(t_us - side.base_t):
+                accepted = False
+                if side.cand_raw is not None and t_us > side.cand_t:
+                    c_inc = wrap_increment(raw, side.cand_raw, bits)
+                    if abs(c_inc) <= self._limit(t_us - side.cand_t):
+                        self.stats.counter_resets += 1
+                        side.base_raw, side.base_t = side.cand_raw, side.cand_t
+                        accepted = True
+                if not accepted:
+                    side.cand_raw, side.cand_t = raw, t_us
+                    self.stats.glitches += 1
+                    return Outcome.GLITCH, 0, 0, 0
+        side.cand_raw = None
+        side.pend_raw, side.pend_t = raw, t_us
+        side.last_t = t_us
+        left, right = self._sides
+        if left.pend_raw is None or right.pend_raw is None:
+            return Outcome.PENDING, 0, 0, 0
+        t_upd = max(left.pend_t, right.pend_t)
+        if self._started:
+            n_l = wrap_increment(left.pend_raw, left.base_raw, self._bits)
+            n_r = wrap_increment(right.pend_raw, right.base_raw, self._bits)
+        else:
+            n_l = n_r = 0
+            self._started = True
+        for s in (left, right):
+            s.base_raw, s.base_t = s.pend_raw, s.pend_t  # type: ignore[assignment]
+            s.pend_raw = None
+        return Outcome.UPDATE, n_l, n_r, t_upd
+
+    def feed_side(self, side_index: int, t_us: int, raw: int) -> Outcome:
+        """Feed one wheel's counter (0 = left, 1 = right) from its own message."""
+        outcome, n_l, n_r, t_upd = self._gate_side(side_index, t_us, raw)
+        if outcome is Outcome.UPDATE:
+            self._emit(t_upd, n_l, n_r)
+        return outcome
+
+    # ------------------------------------------------------------------ batch
+    def _integrate_batch(self, t_us: IntArray, n_l: IntArray, n_r: IntArray) -> BatchResult:
+        """Vectorized :meth:`_emit` over many updates, advancing the same state."""
+        m = t_us.shape[0]
+        if m == 0:
+            return BatchResult.empty()
+        step, l = self._step, self._l
+        diff = n_r - n_l
+        d_prev0 = self._n_r - self._n_l - self._d_origin
+        d_new = np.cumsum(diff) + np.int64(d_prev0)
+        d_prev = d_new - diff
+        d = (n_l + n_r).astype(np.float64) * step * 0.5
+        mid = self._theta0 + (d_prev + d_new).astype(np.float64) * step / l * 0.5
+        half = diff.astype(np.float64) * step / l * 0.5
+        dx, dy = chord_delta_batch(d, mid, half)
+        x = compensated_cumsum(self._x, dx)
+        y = compensated_cumsum(self._y, dy)
+        self._dist.add(float(np.sum(np.abs(d))))
+        sd = compensated_cumsum(self._signed_dist, d)
+        self._n_l += int(n_l.sum())
+        self._n_r += int(n_r.sum())
+        theta = wrap_angle_batch(self._theta0 + d_new.astype(np.float64) * step / l)
+        # gaps between consecutive updates, including the one before this batch
+        prev = self._last_update_t
+        intervals = np.diff(t_us) if prev is None else np.diff(t_us, prepend=np.int64(prev))
+        gaps = intervals > self.feedback_timeout_us
+        self.stats.gaps += int(np.count_nonzero(gaps))
+        self.stats.updates += m
+        self._last_update_t = int(t_us[-1])
+        # velocity window: replay the tail of the batch into the estimator
+        ve = self.velocity_estimator
+        if np.any(gaps):
+            ve.clear()
+        tail = max(0, m - 64)
+        h = self._theta0 + d_new[tail:].astype(np.float64) * step / l
+        for tt, dd, hh in zip(t_us[tail:].tolist(), sd[tail:].tolist(), h.tolist(), strict=True):
+            ve.push(tt, dd, hh)
+        return BatchResult(t_us.copy(), x, y, theta, np.zeros(0, np.int8))
+
+    def feed_batch(
+        self, t_us: npt.ArrayLike, raw_l: npt.ArrayLike, raw_r: npt.ArrayLike
+    ) -> BatchResult:
+        """Feed many one-message frames at once; the same result as :meth:`feed` per frame.
+
+        The plausibility gate is evaluated vectorized against the previous frame; frames
+        where that fails (glitches, resets, time going backwards) and the frames after
+        them, until the state is clean again, go through the exact per-frame gate.
+        """
+        if self.split:
+            raise ValueError("feed_batch is for one-message feedback; use feed_split_batch")
+        t = np.ascontiguousarray(t_us, dtype=np.int64)
+        rl = _as_int64_raw(raw_l)
+        rr = _as_int64_raw(raw_r)
+        n = t.shape[0]
+        outcomes = np.zeros(n, np.int8)
+        if n == 0:
+            return BatchResult.empty()
+        inc_l = np.zeros(n, np.int64)
+        inc_r = np.zeros(n, np.int64)
+        is_update = np.zeros(n, bool)
+        bits = self._bits
+        # Vector check of frame i against frame i−1 (valid while frame i−1 is a clean baseline).
+        dl = wrap_increment_batch(rl[1:], rl[:-1], bits)
+        dr = wrap_increment_batch(rr[1:], rr[:-1], bits)
+        dt = t[1:] - t[:-1]
+        lim = _glitch_limit_batch(self._vmax, dt, self.cycle_us, self._step)
+        ok = np.empty(n, bool)
+        ok[0] = False  # frame 0 is checked against the carried-over state
+        ok[1:] = (dt > 0) & (np.abs(dl) <= lim) & (np.abs(dr) <= lim)
+        inc_l[1:] = dl
+        inc_r[1:] = dr
+        is_update[1:] = ok[1:]
+        bad = np.flatnonzero(~ok).tolist()
+        cursor = 0  # frames < cursor are settled
+        bi = 0
+        nbad = len(bad)
+        while bi < nbad:
+            j = bad[bi]
+            bi += 1
+            if j < cursor:
+                continue
+            # scalar gate from frame j on, with the true state (baseline = frame j−1 when
+            # j−1 was a clean update; the per-frame gate keeps that in self._base)
+            if j > 0 and j - 1 >= cursor:
+                self._base = (int(t[j - 1]), int(rl[j - 1]), int(rr[j - 1]))
+                self._cand = None
+            k = j
+            while k < n:
+                outcome, a, b = self._gate(int(t[k]), int(rl[k]), int(rr[k]))
+                if outcome is Outcome.UPDATE:
+                    is_update[k] = True
+                    inc_l[k], inc_r[k] = a, b
+                else:
+                    is_update[k] = False
+                    outcomes[k] = OUT_GLITCH if outcome is Outcome.GLITCH else OUT_NONMONO
+                k += 1
+                if outcome is Outcome.UPDATE and self._cand is None and (k >= n or ok[k]):
+                    break
+            cursor = k
+        # the final gate state is the last frame when it was a clean vector update
+        if n - 1 >= cursor:
+            self._base = (int(t[-1]), int(rl[-1]), int(rr[-1]))
+            self._cand = None
+        idx = np.flatnonzero(is_update)
+        # a baseline (first frame ever, or after new_baseline) produces an update with 0, 0
+        res = self._integrate_batch(t[idx], inc_l[idx], inc_r[idx])
+        res.frame_outcomes = outcomes
+        return res
+
+    def feed_split_batch(
+        self, side: npt.ArrayLike, t_us: npt.ArrayLike, raw: npt.ArrayLike
+    ) -> BatchResult:
+        """Feed many single-wheel frames (``side`` 0 = left, 1 = right) at once.
+
+        The pairing gate is sequential by nature and runs per frame; the integration,
+        the costly part, is vectorized.
+        """
+        if not self.split:
+            raise ValueError("feed_split_batch is for two-message feedback")
+        sides = np.asarray(side, dtype=np.int64).tolist()
+        ts = np.asarray(t_us, dtype=np.int64).tolist()
+        rs = _as_int64_raw(raw).tolist()
+        n = len(ts)
+        outcomes = np.zeros(n, np.int8)
+        ut: list[int] = []
+        ul: list[int] = []
+        ur: list[int] = []
+        gate = self._gate_side
+        for i in range(n):
+            outcome, a, b, tu = gate(sides[i], ts[i], rs[i])
+            if outcome is Outcome.UPDATE:
+                ut.append(tu)
+                ul.append(a)
+                ur.append(b)
+            elif outcome is Outcome.GLITCH:
+                outcomes[i] = OUT_GLITCH
+            elif outcome is Outcome.NON_MONOTONIC:
+                outcomes[i] = OUT_NONMONO
+        res = self._integrate_batch(
+            np.array(ut, np.int64), np.array(ul, np.int64), np.array(ur, np.int64)
+        )
+        res.frame_outcomes = outcomes
+        return res
+
+
+def _as_int64_raw(raw: npt.ArrayLike) -> IntArray:
+    a = np.asarray(raw)
+    if a.dtype == np.uint64:
+        return a.view(np.int64)
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class ArticulatedGeometry:
+    """Geometry of an articulated machine (seed Appendix 1)."""
+
+    front_length_m: float  # a: front axle to joint
+    rear_length_m: float  # b: joint to rear axle
+    joint_rate_correction: bool = False  # add the b·Δφ term to Δθ (INTERFACES.md)
+
+
+class ArticulatedOdometry:
+    """Front-axle odometry from (speed, joint angle) samples, zero-order hold.
+
+    Speed arrives as a raw integer ``speed_raw`` with ``speed_mps = speed_raw·scale +
+    offset``.  The distance of an interval is ``(speed_raw·dt_us)·scale·1e-6`` with the
+    product ``speed_raw·dt_us`` an exact integer, so it is reproducible bit for bit.
+    The heading change is Δθ = Δs·sin φ/(a·cos φ + b) (seed steps 1, 2, 4), or with the
+    joint-rate correction Δθ = (Δs·sin φ + b·(φ_k − φ_{k−1}))/(a·cos φ + b), both with the
+    previous sample's φ; the position follows the arc in chord form (steps 3, 5, 6).
+    """
+
+    def __init__(
+        self,
+        geometry: ArticulatedGeometry,
+        *,
+        speed_scale: float,
+        speed_offset: float = 0.0,
+        feedback_timeout_us: int,
+        start: Pose = Pose(0.0, 0.0, 0.0),
+    ) -> None:
+        self.geometry = geometry
+        self.feedback_timeout_us = int(feedback_timeout_us)
+        self.stats = OdometryStats()
+        self._a = geometry.front_length_m
+        self._b = geometry.rear_length_m
+        self._corr = geometry.joint_rate_correction
+        self._m_per_raw_us = speed_scale * 1e-6
+        self._offset_m_per_us = speed_offset * 1e-6
+        self._speed_scale = speed_scale
+        self._speed_offset = speed_offset
+        self._x = NeumaierSum(start.x)
+        self._y = NeumaierSum(start.y)
+        self._theta = NeumaierSum(start.theta)
+        self._dist = NeumaierSum()
+        self._prev: tuple[int, int | float, float] | None = None  # (t_us, speed_raw, φ)
+        self._last_update_t: int | None = None
+
+    @property
+    def has_baseline(self) -> bool:
+        return self._prev is not None
+
+    @property
+    def last_update_t_us(self) -> int | None:
+        return self._last_update_t
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self._x.value, self._y.value, wrap_angle(self._theta.value))
+
+    @property
+    def distance_m(self) -> float:
+        return self._dist.value
+
+    @property
+    def joint_angle_rad(self) -> float | None:
+        """The last measured joint angle."""
+        return None if self._prev is None else self._prev[2]
+
+    def speed_mps(self, speed_raw: int | float) -> float:
+        return speed_raw * self._speed_scale + self._speed_offset
+
+    def velocity(self) -> tuple[float, float]:
+        """(v, ω) from the latest sample: the measured speed and v·κ(φ) (seed [4])."""
+        if self._prev is None:
+            return 0.0, 0.0
+        _, raw, phi = self._prev
+        v = self.speed_mps(raw)
+        return v, v * math.sin(phi) / (self._a * math.cos(phi) + self._b)
+
+    def set_pose(self, pose: Pose) -> None:
+        self._x.reset(pose.x)
+        self._y.reset(pose.y)
+        self._theta.reset(pose.theta)
+
+    def new_baseline(self) -> None:
+        self._prev = None
+        self._last_update_t = None
+
+    def _distance(self, speed_raw: int | float, dt_us: int) -> float:
+        ds = (speed_raw * dt_us) * self._m_per_raw_us
+        if self._offset_m_per_us:
+            ds += dt_us * self._offset_m_per_us
+        return ds
+
+    def feed(self, t_us: int, speed_raw: int | float, phi_rad: float) -> Outcome:
+        """Feed one MACHINE_STATE sample; the caller has rejected |φ| ≥ π/2."""
+        prev = self._prev
+        st = self.stats
+        if prev is None:
+            self._prev = (t_us, speed_raw, phi_rad)
+            self._last_update_t = t_us
+            st.updates += 1
+            return Outcome.UPDATE
+        pt, praw, pphi = prev
+        if t_us <= pt:
+            st.non_monotonic += 1
+            return Outcome.NON_MONOTONIC
+        dt = t_us - pt
+        if dt > self.feedback_timeout_us:
+            st.gaps += 1  # not integrated: the hold is not trusted over a gap
+        else:
+            ds = self._distance(praw, dt)
+            a, b = self._a, self._b
+            den = a * math.cos(pphi) + b
+            if self._corr:
+                dth = (ds * math.sin(pphi) + b * (phi_rad - pphi)) / den
+            else:
+                dth = ds * math.sin(pphi) / den
+            if ds or dth:
+                half = 0.5 * dth
+                dx, dy = chord_delta(ds, self._theta.value + half, half)
+                self._x.add(dx)
+                self._y.add(dy)
+                self._theta.add(dth)
+                self._dist.add(abs(ds))
+        self._prev = (t_us, speed_raw, phi_rad)
+        self._last_update_t = t_us
+        st.updates += 1
+        return Outcome.UPDATE
+
+    def feed_batch(
+        self, t_us: npt.ArrayLike, speed_raw: npt.ArrayLike, phi_rad: npt.ArrayLike
+    ) -> BatchResult:
+        """Vectorized :meth:`feed` over many samples, advancing the same state."""
+        t = np.ascontiguousarray(t_us, dtype=np.int64)
+        sp = np.asarray(speed_raw)
+        sp = sp.astype(np.int64) if np.issubdtype(sp.dtype, np.integer) else sp.astype(np.float64)
+        ph = np.ascontiguousarray(phi_rad, dtype=np.float64)
+        n = t.shape[0]
+        outcomes = np.zeros(n, np.int8)
+        if n == 0:
+            return BatchResult.empty()
+        # Monotonicity is sequential (a rejected frame is not the next one's predecessor),
+        # but the running maximum of accepted timestamps is exactly what it compares with.
+        keep = np.ones(n, bool)
+        prev_t = self._last_update_t if self._prev is not None else None
+        tl = t.tolist()
+        run_max = prev_t
+        if np.any(t[1:] <= t[:-1]) or (prev_t is not None and tl[0] <= prev_t):
+            for i, ti in enumerate(tl):
+                if run_max is not None and ti <= run_max:
+                    keep[i] = False
+                    outcomes[i] = OUT_NONMONO
+                else:
+                    run_max = ti
+        self.stats.non_monotonic += int(n - np.count_nonzero(keep))
+        t = t[keep]
+        sp = sp[keep]
+        ph = ph[keep]
+        m = t.shape[0]
+        if m == 0:
+            return BatchResult(
+                np.empty(0, np.int64), np.empty(0), np.empty(0), np.empty(0), outcomes
+            )
+        if self._prev is None:
+            first_is_baseline = True
+            pt = np.concatenate(([t[0]], t[:-1]))
+            psp = np.concatenate((sp[:1], sp[:-1]))
+            pph = np.concatenate((ph[:1], ph[:-1]))
+        else:
+            first_is_baseline = False
+            p_t, p_sp, p_ph = self._prev
+            pt = np.concatenate(([p_t], t[:-1]))
+            psp = np.concatenate((np.asarray([p_sp], dtype=sp.dtype), sp[:-1]))
+            pph = np.concatenate(([p_ph], ph[:-1]))
+        dt = t - pt
+        gap = dt > self.feedback_timeout_us
+        if first_is_baseline:
+            gap[0] = False
+        integ = ~gap
+        if first_is_baseline:
+            integ[0] = False
+        ds = (psp * dt) * self._m_per_raw_us
+        if self._offset_m_per_us:
+            ds = ds + dt * self._offset_m_per_us
+        ds = np.where(integ, ds, 0.0)
+        a, b = self._a, self._b
+        den = a * np.cos(pph) + b
+        if self._corr:
+            dth = (ds * np.sin(pph) + b * (ph - pph)) / den
+        else:
+            dth = ds * np.sin(pph) / den
+        dth = np.where(integ, dth, 0.0)
+        theta_start = self._theta.value
+        th_after = compensated_cumsum(self._theta, dth)
+        th_before = np.concatenate(([theta_start], th_after[:-1]))
+        half = 0.5 * dth
+        chord = ds * sinc_batch(half)
+        mid = th_before + half
+        x = compensated_cumsum(self._x, chord * np.cos(mid))
+        y = compensated_cumsum(self._y, chord * np.sin(mid))
+        self._dist.add(float(np.sum(np.abs(ds))))
+        self.stats.gaps += int(np.count_nonzero(gap))
+        self.stats.updates += m
+        last_sp = sp[-1].item()
+        self._prev = (int(t[-1]), last_sp, float(ph[-1]))
+        self._last_update_t = int(t[-1])
+        return BatchResult(t, x, y, wrap_angle_batch(th_after), outcomes)

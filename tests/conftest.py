@@ -1,0 +1,47 @@
+"""Shared fixtures and helpers for the candrive test suite."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "ci", deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
+)
+settings.register_profile("dev", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("ci" if os.environ.get("CI") else "dev")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def to_raw(value: int, bits: int, signed: bool) -> int:
+    """An integer counter value as the bus carries it: wrapped to the signal's range."""
+    m = 1 << bits
+    v = value % m
+    if signed and v >= m >> 1:
+        v -= m
+    return v
+
+
+def counter_frames(
+    increments: Iterable[tuple[int, int]], *, start: int = 0, bits: int = 32, signed: bool = True,
+    t0_us: int = 1_000_000, period_us: int = 10_000,
+) -> Iterator[tuple[int, int, int]]:
+    """(t_us, raw_l, raw_r) frames: a baseline at ``start``, then one frame per increment."""
+    cl = cr = start
+    t = t0_us
+    yield t, to_raw(cl, bits, signed), to_raw(cr, bits, signed)
+    for a, b in increments:
+        cl += a
+        cr += b
+        t += period_us
+        yield t, to_raw(cl, bits, signed), to_raw(cr, bits, signed)
+
+
+@pytest.fixture
+def root() -> Path:
+    return ROOT
