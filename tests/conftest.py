@@ -28,8 +28,13 @@ def to_raw(value: int, bits: int, signed: bool) -> int:
 
 
 def counter_frames(
-    increments: Iterable[tuple[int, int]], *, start: int = 0, bits: int = 32, signed: bool = True,
-    t0_us: int = 1_000_000, period_us: int = 10_000,
+    increments: Iterable[tuple[int, int]],
+    *,
+    start: int = 0,
+    bits: int = 32,
+    signed: bool = True,
+    t0_us: int = 1_000_000,
+    period_us: int = 10_000,
 ) -> Iterator[tuple[int, int, int]]:
     """(t_us, raw_l, raw_r) frames: a baseline at ``start``, then one frame per increment."""
     cl = cr = start
@@ -45,3 +50,43 @@ def counter_frames(
 @pytest.fixture
 def root() -> Path:
     return ROOT
+
+
+def write_config(
+    tmp: Path,
+    kind: str = "differential",
+    *,
+    edit: dict[str, object] | None = None,
+    dbc_text: str | None = None,
+    raw_yaml: str | None = None,
+) -> Path:
+    """A copy of a shipped config in ``tmp`` (with its DBC), with dotted-key edits.
+
+    An edit value of ``DELETE`` removes the key.
+    """
+    import yaml
+
+    name = "diffdrive" if kind == "differential" else "articulated"
+    src = ROOT / "config" / f"{name}.yaml"
+    dbc = tmp / f"{name}.dbc"
+    dbc.write_text(dbc_text if dbc_text is not None else (ROOT / "dbc" / f"{name}.dbc").read_text())
+    cfg_path = tmp / "robot.yaml"
+    if raw_yaml is not None:
+        cfg_path.write_text(raw_yaml)
+        return cfg_path
+    data = yaml.safe_load(src.read_text())
+    data["can"]["dbc"] = dbc.name
+    for key, value in (edit or {}).items():
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        if value is DELETE:
+            node.pop(parts[-1], None)
+        else:
+            node[parts[-1]] = value
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return cfg_path
+
+
+DELETE = object()

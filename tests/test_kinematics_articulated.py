@@ -95,8 +95,12 @@ def test_inverse_round_trip_radius(r: float, left: bool) -> None:
         assert math.isclose(abs(phi), PHI_MAX, rel_tol=1e-12)
 
 
-@given(st.floats(min_value=-1e9, max_value=1e9), st.floats(min_value=0.1, max_value=10),
-       st.floats(min_value=0.1, max_value=10), st.floats(min_value=0.01, max_value=1.57))
+@given(
+    st.floats(min_value=-1e9, max_value=1e9),
+    st.floats(min_value=0.1, max_value=10),
+    st.floats(min_value=0.1, max_value=10),
+    st.floats(min_value=0.01, max_value=1.57),
+)
 def test_inverse_is_always_defined_and_bounded(k: float, a: float, b: float, pmax: float) -> None:
     # b > a: without the clamp asin's argument exceeds 1 at large |κ|
     phi = joint_angle_for_curvature(k, a, b, pmax)
@@ -110,15 +114,21 @@ def test_min_turning_radius() -> None:
     assert math.isclose(r, (A * math.cos(PHI_MAX) + B) / math.sin(PHI_MAX), rel_tol=1e-15)
 
 
-@given(st.lists(st.tuples(st.floats(-5, 5), st.floats(-1.5, 1.5), st.floats(0, 1),
-                          st.floats(-20, 20)), min_size=1, max_size=30))
+@given(
+    st.lists(
+        st.tuples(st.floats(-5, 5), st.floats(-1.5, 1.5), st.floats(0, 1), st.floats(-20, 20)),
+        min_size=1,
+        max_size=30,
+    )
+)
 def test_batch_agrees_with_scalar(rows: list[tuple[float, float, float, float]]) -> None:
     v = np.array([r[0] for r in rows])
     ph = np.array([r[1] for r in rows])
     dt = np.array([r[2] for r in rows])
     th = np.array([r[3] for r in rows])
-    bx, by, bt = articulated_step_batch(np.zeros(len(rows)), np.zeros(len(rows)), th, v, ph, dt,
-                                        A, B)
+    bx, by, bt = articulated_step_batch(
+        np.zeros(len(rows)), np.zeros(len(rows)), th, v, ph, dt, A, B
+    )
     for i, (vv, pp, tt, hh) in enumerate(rows):
         q = articulated_step(Pose(0, 0, hh), vv, pp, tt, A, B)
         assert abs(bx[i] - q.x) <= 1e-12 and abs(by[i] - q.y) <= 1e-12

@@ -104,8 +104,9 @@ def test_batch_agrees_with_scalar(frames: list[tuple[int, int, float]], x0: floa
     nl = np.array([f[0] for f in frames])
     nr = np.array([f[1] for f in frames])
     th = np.array([f[2] for f in frames])
-    bx, by, bt = diff_drive_step_batch(np.full(len(frames), x0), np.zeros(len(frames)), th,
-                                       nl, nr, STEP, SEP)
+    bx, by, bt = diff_drive_step_batch(
+        np.full(len(frames), x0), np.zeros(len(frames)), th, nl, nr, STEP, SEP
+    )
     for i, (a, b, t) in enumerate(frames):
         q = diff_drive_step(Pose(x0, 0.0, t), a, b, STEP, SEP)
         assert abs(bx[i] - q.x) <= 1e-12

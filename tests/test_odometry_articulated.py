@@ -18,8 +18,12 @@ JOINT_SCALE = 0.0001  # rad per raw unit
 
 
 def make(corr: bool = False, start: Pose = Pose(0.0, 0.0, 0.0)) -> ArticulatedOdometry:
-    return ArticulatedOdometry(ArticulatedGeometry(A, B, corr), speed_scale=SPEED_SCALE,
-                               feedback_timeout_us=200_000, start=start)
+    return ArticulatedOdometry(
+        ArticulatedGeometry(A, B, corr),
+        speed_scale=SPEED_SCALE,
+        feedback_timeout_us=200_000,
+        start=start,
+    )
 
 
 def test_constant_joint_angle_closes_the_circle() -> None:
@@ -86,10 +90,15 @@ samples = st.tuples(st.integers(1, 30_000), st.integers(-5000, 5000), st.integer
 
 
 @settings(max_examples=150)
-@given(st.lists(samples, min_size=1, max_size=200), st.booleans(),
-       st.lists(st.integers(1, 50), min_size=1, max_size=5), st.integers(0, 10))
-def test_batch_equals_per_frame(rows: list[tuple[int, int, int]], corr: bool, chunks: list[int],
-                                nback: int) -> None:
+@given(
+    st.lists(samples, min_size=1, max_size=200),
+    st.booleans(),
+    st.lists(st.integers(1, 50), min_size=1, max_size=5),
+    st.integers(0, 10),
+)
+def test_batch_equals_per_frame(
+    rows: list[tuple[int, int, int]], corr: bool, chunks: list[int], nback: int
+) -> None:
     t = 1_000_000
     frames = []
     for i, (dt, v, j) in enumerate(rows):
@@ -106,7 +115,7 @@ def test_batch_equals_per_frame(rows: list[tuple[int, int, int]], corr: bool, ch
     while i < len(frames):
         k = chunks[ci % len(chunks)]
         ci += 1
-        o.feed_batch(arr[0][i:i + k], arr[1][i:i + k], arr[2][i:i + k])
+        o.feed_batch(arr[0][i : i + k], arr[1][i : i + k], arr[2][i : i + k])
         i += k
     assert o.stats == ref.stats
     assert abs(o.pose.x - ref.pose.x) <= 1e-9 and abs(o.pose.y - ref.pose.y) <= 1e-9

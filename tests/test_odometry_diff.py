@@ -27,10 +27,10 @@ incs = st.tuples(st.integers(-100, 100), st.integers(-100, 100))
 
 
 def make(split: bool = False, start: Pose = Pose(0.0, 0.0, 0.0), bits: int = 32) -> DiffOdometry:
-    g = DiffGeometry(GEOM.wheel_separation_m, GEOM.meters_per_count, GEOM.max_wheel_speed_mps,
-                     bits)
-    return DiffOdometry(g, cycle_us=CYCLE_US, feedback_timeout_us=TIMEOUT_US, split=split,
-                        start=start)
+    g = DiffGeometry(GEOM.wheel_separation_m, GEOM.meters_per_count, GEOM.max_wheel_speed_mps, bits)
+    return DiffOdometry(
+        g, cycle_us=CYCLE_US, feedback_timeout_us=TIMEOUT_US, split=split, start=start
+    )
 
 
 def run(frames: list[tuple[int, int, int]], start: Pose = Pose(0.0, 0.0, 0.0)) -> DiffOdometry:
@@ -41,8 +41,9 @@ def run(frames: list[tuple[int, int, int]], start: Pose = Pose(0.0, 0.0, 0.0)) -
 
 
 def close(p: Pose, q: Pose, tol: float = 1e-12) -> bool:
-    return abs(p.x - q.x) <= tol and abs(p.y - q.y) <= tol and abs(angle_diff(p.theta,
-                                                                               q.theta)) <= tol
+    return (
+        abs(p.x - q.x) <= tol and abs(p.y - q.y) <= tol and abs(angle_diff(p.theta, q.theta)) <= tol
+    )
 
 
 def test_limit_formula_is_the_contracts() -> None:
@@ -52,8 +53,8 @@ def test_limit_formula_is_the_contracts() -> None:
 
 
 def test_wrap_increment_both_directions() -> None:
-    assert wrap_increment(-2**31, 2**31 - 1, 32) == 1
-    assert wrap_increment(2**31 - 1, -2**31, 32) == -1
+    assert wrap_increment(-(2**31), 2**31 - 1, 32) == 1
+    assert wrap_increment(2**31 - 1, -(2**31), 32) == -1
     assert wrap_increment(3, 65530, 16) == 9
     assert wrap_increment(65530, 3, 16) == -9
 
@@ -101,7 +102,7 @@ def test_reversal_returns_to_start(frames: list[tuple[int, int]]) -> None:
 def test_wrap_invariance(frames: list[tuple[int, int]]) -> None:
     a = run(list(counter_frames(frames, start=0)))
     b = run(list(counter_frames(frames, start=2**31 - 10)))
-    c = run(list(counter_frames(frames, start=-2**31 + 3)))
+    c = run(list(counter_frames(frames, start=-(2**31) + 3)))
     assert a.pose == b.pose == c.pose
 
 
@@ -132,17 +133,21 @@ corrupt = st.integers(1000, 2**31 - 1).map(lambda v: v if v % 2 else -v)
 
 
 @given(st.lists(incs, min_size=3, max_size=100), st.data())
-def test_single_corrupted_frame_costs_nothing(frames: list[tuple[int, int]], data: st.DataObject
-                                             ) -> None:
+def test_single_corrupted_frame_costs_nothing(
+    frames: list[tuple[int, int]], data: st.DataObject
+) -> None:
     fr = list(counter_frames(frames))
     i = data.draw(st.integers(1, len(fr) - 2))  # a corrupted frame with a successor
     bad = data.draw(corrupt)
     side = data.draw(st.integers(0, 2))
     t, a, b = fr[i]
     fr_bad = list(fr)
-    fr_bad[i] = (t, to_raw(a + bad, 32, True) if side != 1 else a,
-                 to_raw(b + bad, 32, True) if side != 0 else b)
-    ref = run(fr[:i] + fr[i + 1:])  # the good frames alone
+    fr_bad[i] = (
+        t,
+        to_raw(a + bad, 32, True) if side != 1 else a,
+        to_raw(b + bad, 32, True) if side != 0 else b,
+    )
+    ref = run(fr[:i] + fr[i + 1 :])  # the good frames alone
     got = run(fr_bad)
     assert got.pose == ref.pose
     assert got.stats.glitches == 1 and got.stats.updates == ref.stats.updates
@@ -154,8 +159,9 @@ def test_single_corrupted_frame_costs_nothing(frames: list[tuple[int, int]], dat
 
 
 @given(st.lists(incs, min_size=3, max_size=100), st.data())
-def test_counter_reset_costs_exactly_its_own_interval(frames: list[tuple[int, int]],
-                                                      data: st.DataObject) -> None:
+def test_counter_reset_costs_exactly_its_own_interval(
+    frames: list[tuple[int, int]], data: st.DataObject
+) -> None:
     fr = list(counter_frames(frames, start=5_000_000))
     i = data.draw(st.integers(1, len(fr) - 2))
     # the drive resets both counters to a new origin just before frame i
@@ -163,10 +169,14 @@ def test_counter_reset_costs_exactly_its_own_interval(frames: list[tuple[int, in
     t_prev, pl, pr = fr[i - 1]
     t_i, al, ar = fr[i]
     # counters after the reset: frame i reads reset_to + its own interval's motion is lost
-    shifted = [(t, to_raw(a - al + reset_to, 32, True), to_raw(b - ar + reset_to, 32, True))
-               for t, a, b in fr[i:]]
-    assume(abs(wrap_increment(shifted[0][1], pl, 32)) > 152
-           or abs(wrap_increment(shifted[0][2], pr, 32)) > 152)
+    shifted = [
+        (t, to_raw(a - al + reset_to, 32, True), to_raw(b - ar + reset_to, 32, True))
+        for t, a, b in fr[i:]
+    ]
+    assume(
+        abs(wrap_increment(shifted[0][1], pl, 32)) > 152
+        or abs(wrap_increment(shifted[0][2], pr, 32)) > 152
+    )
     got = run(fr[:i] + shifted)
     # expected: the same increments, except frame i's own (al−pl, ar−pr), which is lost
     expect = make()
@@ -183,7 +193,7 @@ def test_glitch_then_glitch_replaces_candidate() -> None:
     o = make()
     o.feed(0, 0, 0)
     assert o.feed(10_000, 10**6, 0) is Outcome.GLITCH
-    assert o.feed(20_000, -10**6, 0) is Outcome.GLITCH  # implausible against both
+    assert o.feed(20_000, -(10**6), 0) is Outcome.GLITCH  # implausible against both
     assert o.feed(30_000, 120, 120) is Outcome.UPDATE  # plausible against the old baseline
     assert o.stats.glitches == 2 and o.stats.counter_resets == 0
     assert math.isclose(o.pose.x, 120e-4, abs_tol=1e-15)
@@ -290,10 +300,15 @@ def test_batch_wraps_like_scalar(bits: int) -> None:
 
 
 @settings(max_examples=150)
-@given(st.lists(st.tuples(incs, st.sampled_from(["ok"] * 6 + ["corrupt", "reset", "back", "dup",
-                                                               "gap"])),
-                min_size=2, max_size=150),
-       st.lists(st.integers(1, 40), min_size=1, max_size=8), st.integers(-2**31, 2**31 - 1))
+@given(
+    st.lists(
+        st.tuples(incs, st.sampled_from(["ok"] * 6 + ["corrupt", "reset", "back", "dup", "gap"])),
+        min_size=2,
+        max_size=150,
+    ),
+    st.lists(st.integers(1, 40), min_size=1, max_size=8),
+    st.integers(-(2**31), 2**31 - 1),
+)
 def test_batch_equals_per_frame_with_faults_and_chunks(
     steps: list[tuple[tuple[int, int], str]], chunks: list[int], start: int
 ) -> None:
@@ -327,7 +342,7 @@ def test_batch_equals_per_frame_with_faults_and_chunks(
     while i < len(fr):
         k = chunks[ci % len(chunks)]
         ci += 1
-        res = o.feed_batch(arr[0][i:i + k], arr[1][i:i + k], arr[2][i:i + k])
+        res = o.feed_batch(arr[0][i : i + k], arr[1][i : i + k], arr[2][i : i + k])
         rows += len(res.t_us)
         got_outs.extend(res.frame_outcomes.tolist())
         i += k

@@ -61,14 +61,15 @@ def reference_pose(incs: list[tuple[int, int]], step: float, sep: float, start: 
             r = l / 2 * (n_l + n_r) / (n_r - n_l)  # (13)
             w = (n_r - n_l) * s / l  # (14)
             icx, icy = x - r * mpmath.sin(th), y + r * mpmath.cos(th)  # (15)
-            x, y = (mpmath.cos(w) * (x - icx) - mpmath.sin(w) * (y - icy) + icx,
-                    mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy)  # (12)
+            x, y = (
+                mpmath.cos(w) * (x - icx) - mpmath.sin(w) * (y - icy) + icx,
+                mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy,
+            )  # (12)
             th += w
         return Pose(float(x), float(y), float(th))
 
 
-def icc_textbook_double(incs: list[tuple[int, int]], step: float, sep: float,
-                        start: Pose) -> Pose:
+def icc_textbook_double(incs: list[tuple[int, int]], step: float, sep: float, start: Pose) -> Pose:
     x, y, th = start
     for n_l, n_r in incs:
         if n_l == n_r:
@@ -78,16 +79,19 @@ def icc_textbook_double(incs: list[tuple[int, int]], step: float, sep: float,
         r = sep / 2 * (n_l + n_r) / (n_r - n_l)
         w = (n_r - n_l) * step / sep
         icx, icy = x - r * math.sin(th), y + r * math.cos(th)
-        x, y = (math.cos(w) * (x - icx) - math.sin(w) * (y - icy) + icx,
-                math.sin(w) * (x - icx) + math.cos(w) * (y - icy) + icy)
+        x, y = (
+            math.cos(w) * (x - icx) - math.sin(w) * (y - icy) + icx,
+            math.sin(w) * (x - icx) + math.cos(w) * (y - icy) + icy,
+        )
         th += w
     return Pose(x, y, th)
 
 
 def odometry(step: float, sep: float, start: Pose, cycle_us: int = 10_000) -> DiffOdometry:
     g = DiffGeometry(wheel_separation_m=sep, meters_per_count=step, max_wheel_speed_mps=1.0)
-    return DiffOdometry(g, cycle_us=cycle_us, feedback_timeout_us=max(200_000, 5 * cycle_us),
-                        start=start)
+    return DiffOdometry(
+        g, cycle_us=cycle_us, feedback_timeout_us=max(200_000, 5 * cycle_us), start=start
+    )
 
 
 @pytest.mark.parametrize(("geometry", "bound"), [(DEFAULT, 1e-9), (FINE, 1e-10)])
@@ -156,8 +160,13 @@ def test_drift_ten_km_from_origin() -> None:
     assert o.pose.theta == wrap_angle(etheta)
     with mpmath.workdps(40):
         exact = mpmath.mpf(start.theta) + int(dcum[-1]) * mpmath.mpf(step) / mpmath.mpf(sep)
-        err = abs(mpmath.mpf(o.pose.theta) - (exact - 2 * mpmath.pi * mpmath.nint(
-            (exact - mpmath.mpf(o.pose.theta)) / (2 * mpmath.pi))))
+        err = abs(
+            mpmath.mpf(o.pose.theta)
+            - (
+                exact
+                - 2 * mpmath.pi * mpmath.nint((exact - mpmath.mpf(o.pose.theta)) / (2 * mpmath.pi))
+            )
+        )
     assert float(err) <= 2 * math.ulp(etheta)
     # naive float summation of the same per-frame increments drifts measurably there,
     # compensated summation does not (it lands on the exactly rounded sum)

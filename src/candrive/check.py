@@ -1,0 +1,120 @@
+"""``candrive check``: validate the config and DBC, print the role map."""
+
+from __future__ import annotations
+
+from typing import TextIO
+
+from candrive.codec import Codec, Role, ours_unit
+from candrive.config import (
+    COMMAND_ROLES,
+    FEEDBACK_ROLES,
+    INPUT_ROLES,
+    OUTPUT_ROLES,
+    Config,
+)
+
+
+def _layout(r: Role) -> str:
+    s = r.signal
+    order = "LE" if s.byte_order == "little_endian" else "BE"
+    sign = "float" if s.is_float else ("signed" if s.is_signed else "unsigned")
+    return f"{s.start}|{s.length}@{order} {sign}"
+
+
+def _conversion(r: Role) -> str:
+    """How candrive's value becomes the DBC's physical value, then the raw value."""
+    s = r.signal
+    unit = ours_unit(r.name)
+    dbc_unit = s.unit or ""
+    parts = []
+    if r.spec.mapped and (r.k != 1 or r.c != 0):
+        parts.append(f"phys = {r.k:g}·x{'' if r.c == 0 else f' {r.c:+g}'}")
+    parts.append(f"raw×{s.scale:g}{'' if s.offset == 0 else f'{s.offset:+g}'}")
+    out = ", ".join(parts)
+    return f"{out} [{dbc_unit or '-'}] → {unit or '-'}"
+
+
+def render(cfg: Config, codec: Codec, out: TextIO) -> None:
+    db = codec.db
+    nodes = " ".join(n.name for n in db.nodes) or "(none)"
+    kind = cfg.robot.kind
+    w = out.write
+    w(f"config   {cfg.path}\n")
+    w(
+        f"dbc      {cfg.can.dbc} ({len(db.messages)} messages; nodes: {nodes}; "
+        f"our node: {cfg.can.node})\n"
+    )
+    w(f"robot    {kind}\n")
+    fb = [codec.roles[n] for n in FEEDBACK_ROLES[kind]]
+    msgs = sorted({(r.message.frame_id, r.message.name) for r in fb})
+    how = "two messages (one per wheel), paired per the contract" if codec.split else "one message"
+    w(f"feedback {', '.join(f'{n} (0x{i:03X})' for i, n in msgs)}: {how}\n")
+    src = (
+        "control.feedback_cycle_s"
+        if cfg.control.feedback_cycle_s is not None
+        else "GenMsgCycleTime"
+    )
+    w(f"         cycle {codec.feedback_cycle_s * 1e3:g} ms ({src})\n")
+    if cfg.control.feedback_timeout_s is not None:
+        tsrc = "control.feedback_timeout_s"
+    else:
+        tsrc = f"derived: max(5 × {codec.feedback_cycle_s * 1e3:g} ms, 0.2 s)"
+    w(f"         feedback timeout {codec.feedback_timeout_s:g} s ({tsrc})\n")
+    if kind == "differential":
+        s = codec.roles["left_count"].signal
+        sign = "signed" if codec.counter_signed else "unsigned"
+        w(
+            f"         counters {codec.counter_bits}-bit {sign}"
+            f" (from {s.name}): increments wrap modulo 2^{codec.counter_bits}\n"
+        )
+        w(f"         decoder: {', '.join(d.kind for d in codec.feedback_decoders.values())}\n")
+    else:
+        hold = (
+            ("HOLD raw " + str(codec.hold_raw))
+            if codec.hold_raw is not None
+            else ("no HOLD value: the last measured joint angle")
+        )
+        w(f"         zero command: speed 0, joint {hold}\n")
+        w(f"         decoder: {', '.join(d.kind for d in codec.feedback_decoders.values())}\n")
+    w(
+        f"outputs  POSE every {codec.output_cycle_s['pose'] * 1e3:g} ms, VELOCITY every "
+        f"{codec.output_cycle_s['velocity'] * 1e3:g} ms, DRIVE_STATUS every "
+        f"{codec.output_cycle_s['status'] * 1e3:g} ms; commands at "
+        f"{cfg.control.command_rate_hz:g} Hz\n\n"
+    )
+    rows = [("role", "dir", "message", "id", "signal", "bits", "conversion", "cycle")]
+    groups = (
+        ("feedback", FEEDBACK_ROLES[kind]),
+        ("command", COMMAND_ROLES[kind]),
+        ("input", INPUT_ROLES),
+        ("output", OUTPUT_ROLES),
+    )
+    for _, names in groups:
+        for n in names:
+            r = codec.roles.get(n)
+            if r is None:
+                rows.append((n, "-", "(none)", "", "", "", "", ""))
+                continue
+            ct = r.message.cycle_time
+            rows.append(
+                (
+                    n,
+                    r.direction,
+                    r.message.name,
+                    f"0x{r.message.frame_id:03X}",
+                    r.signal.name,
+                    _layout(r),
+                    _conversion(r),
+                    f"{ct} ms" if ct else "event",
+                )
+            )
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    for k, row in enumerate(rows):
+        w("  ".join(c.ljust(widths[i]) for i, c in enumerate(row)).rstrip() + "\n")
+        if k == 0:
+            w("  ".join("-" * x for x in widths) + "\n")
+    for note in codec.notes:
+        w(f"\nnote: {note}")
+    if codec.notes:
+        w("\n")
+    w("\nOK\n")

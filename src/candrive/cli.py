@@ -1,0 +1,122 @@
+"""The ``candrive`` command line.  ``print`` belongs here and nowhere else."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from importlib import resources
+from pathlib import Path
+
+from candrive import __version__
+from candrive.errors import CandriveError
+
+log = logging.getLogger("candrive")
+
+
+def packaged_config(name: str = "diffdrive.yaml") -> Path:
+    """A shipped config, installed as package data (works from any directory)."""
+    return Path(str(resources.files("candrive") / "data" / "config" / name))
+
+
+def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
+    p.add_argument(
+        "--config",
+        type=Path,
+        required=config_required,
+        metavar="FILE",
+        help="the YAML config (see README.md, Configuration)",
+    )
+    p.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more logging; tracebacks on errors"
+    )
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from candrive.check import render
+    from candrive.codec import Codec
+    from candrive.config import load_config
+
+    cfg = load_config(args.config)
+    codec = Codec(cfg)
+    render(cfg, codec, sys.stdout)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from candrive.replay import main as replay_main
+
+    return replay_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="candrive",
+        description="Drive mobile robots over CAN: odometry, go-to-pose, log replay.",
+    )
+    parser.add_argument("--version", action="version", version=f"candrive {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("check", help="validate the config and DBC, print the role map")
+    _common(p)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("replay", help="replay CAN logs into a trajectory")
+    _common(p)
+    p.add_argument(
+        "logs",
+        nargs="+",
+        type=Path,
+        metavar="LOG",
+        help="candump -L .log, .asc, .blf, .csv, .trc, .mf4 (optionally .gz)",
+    )
+    p.add_argument("--csv", type=Path, metavar="FILE", help="write timestamp,x,y,theta rows")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write a trajectory plot")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on the last line")
+    p.add_argument("--log-channel", metavar="NAME", help="keep only frames of this channel")
+    p.add_argument("--strict", action="store_true", help="a malformed line is an error (65)")
+    p.add_argument("--start", metavar="X,Y,THETA", help="start pose (default 0,0,0)")
+    p.add_argument(
+        "--odometry-only", action="store_true", help="ignore logged SET_POSE and RESET_POSE frames"
+    )
+    p.add_argument(
+        "--no-fast",
+        action="store_true",
+        help="use the reference path (can.LogReader) for every log",
+    )
+    p.set_defaults(func=cmd_replay)
+    return parser
+
+
+def _setup_logging(verbose: int) -> None:
+    level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    verbose = getattr(args, "verbose", 0)
+    _setup_logging(verbose)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except CandriveError as e:
+        if verbose:
+            traceback.print_exc()
+        print(f"candrive: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as e:  # a bug: say so in one line, the traceback only with -v
+        if verbose:
+            traceback.print_exc()
+        print(
+            f"candrive: internal error: {type(e).__name__}: {e} (run with -v for a traceback)",
+            file=sys.stderr,
+        )
+        return 1

@@ -1,0 +1,269 @@
+"""Config and DBC validation: every error names the file, the key and what is wrong."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from candrive.cli import main
+from candrive.config import DEFAULT_SIGNALS, load_config
+from tests.conftest import DELETE, ROOT, write_config
+
+DIFF_DBC = (ROOT / "dbc" / "diffdrive.dbc").read_text()
+
+
+def _dbc_edit(old: str, new: str) -> str:
+    assert old in DIFF_DBC
+    return DIFF_DBC.replace(old, new)
+
+
+# (id, kind, edits, dbc text or None, expected error after "candrive: ", {cfg}/{dbc}/{tmp})
+CASES = [
+    (
+        "negative length",
+        {"robot.wheel_separation_m": -0.4},
+        None,
+        "{cfg}: robot.wheel_separation_m: must be > 0, got -0.4",
+    ),
+    (
+        "misspelt key",
+        {"control.v_ahead_mp": 0.3},
+        None,
+        "{cfg}: control.v_ahead_mp: unknown key (did you mean v_ahead_mps?)",
+    ),
+    (
+        "missing role",
+        {"can.signals.goal_x": None},
+        None,
+        "{cfg}: can.signals.goal_x: required role is missing (give MESSAGE.Signal)",
+    ),
+    (
+        "unknown signal",
+        {"can.signals.left_count": "WHEEL_ENCODERS.LeftCnt"},
+        None,
+        "{cfg}: can.signals.left_count: message WHEEL_ENCODERS has no signal LeftCnt "
+        "(signals: LeftCount, RightCount)",
+    ),
+    (
+        "unknown message",
+        {"can.signals.right_count": "WHEELS.RightCount"},
+        None,
+        "{cfg}: can.signals.right_count: no message WHEELS in diffdrive.dbc (messages: "
+        "DRIVE_CONTROL, DRIVE_STATUS, GOAL_POSE, POSE, SET_POSE, VELOCITY, WHEEL_ENCODERS, "
+        "WHEEL_SPEED_CMD)",
+    ),
+    (
+        "wrong direction",
+        {"can.signals.left_speed_cmd": "WHEEL_ENCODERS.LeftCount"},
+        None,
+        "{cfg}: can.signals.left_speed_cmd: WHEEL_ENCODERS is sent by DRIVE, but role "
+        "left_speed_cmd must be sent by CANDRIVE",
+    ),
+    (
+        "input sent by us",
+        {"can.signals.goal_x": "POSE.X"},
+        None,
+        "{cfg}: can.signals.goal_x: POSE is sent by CANDRIVE, but role goal_x must be received "
+        "by it",
+    ),
+    (
+        "scaled counter",
+        {},
+        _dbc_edit("LeftCount : 0|32@1- (1,0)", "LeftCount : 0|32@1- (2,0)"),
+        "{cfg}: can.signals.left_count: counter LeftCount is scaled (2, 0); counters must be "
+        "unscaled integers",
+    ),
+    (
+        "counter with role scale",
+        {"can.signals.left_count": {"signal": "WHEEL_ENCODERS.LeftCount", "scale": 2}},
+        None,
+        "{cfg}: can.signals.left_count: counter roles allow no scale or offset: counts stay "
+        "integers",
+    ),
+    (
+        "missing DBC file",
+        {"can.dbc": "nope.dbc"},
+        None,
+        "{cfg}: can.dbc: no such file: {tmp}/nope.dbc",
+    ),
+    (
+        "DBC syntax error",
+        {},
+        _dbc_edit("BO_ 512 WHEEL_SPEED_CMD: 8 CANDRIVE", "BO_ 512 WHEEL_SPEED_CMD 8 CANDRIVE"),
+        "{dbc}: line 25: syntax error at column 25: 'BO_ 512 WHEEL_SPEED_CMD 8 CANDRIVE'",
+    ),
+    (
+        "joint angle bound",
+        {"robot.max_joint_angle_rad": 2},
+        None,
+        "{cfg}: robot.max_joint_angle_rad: must be in (0, π/2), got 2",
+    ),
+    (
+        "bad kind",
+        {"robot.kind": "tank"},
+        None,
+        "{cfg}: robot.kind: must be one of differential, articulated, got 'tank'",
+    ),
+    (
+        "command range",
+        {"robot.max_wheel_speed_mps": 40},
+        None,
+        "{cfg}: can.signals.left_speed_cmd: WHEEL_SPEED_CMD.LeftSpeed spans [-32.768, 32.767] "
+        "m/s, which cannot carry robot.max_wheel_speed_mps = 40",
+    ),
+    (
+        "no cycle time",
+        {},
+        _dbc_edit('BA_ "GenMsgCycleTime" BO_ 256 10;\n', ""),
+        "{cfg}: control.feedback_cycle_s: required: the DBC gives no GenMsgCycleTime for "
+        "WHEEL_ENCODERS",
+    ),
+    (
+        "unknown role",
+        {"can.signals.left_cnt": "WHEEL_ENCODERS.LeftCount"},
+        None,
+        "{cfg}: can.signals.left_cnt: unknown key (did you mean left_count?)",
+    ),
+    (
+        "other kind's role",
+        {"can.signals.speed": "WHEEL_ENCODERS.LeftCount"},
+        None,
+        "{cfg}: can.signals.speed: role for articulated robots; robot.kind is differential",
+    ),
+    (
+        "unknown node",
+        {"can.node": "FOO"},
+        None,
+        "{cfg}: can.node: node FOO not in diffdrive.dbc (nodes: DRIVE, HOST, CANDRIVE)",
+    ),
+    (
+        "not a bool",
+        {"control.allow_reverse": "yes"},
+        None,
+        "{cfg}: control.allow_reverse: must be true or false, got 'yes'",
+    ),
+    (
+        "not a number",
+        {"control.max_accel_mps2": "fast"},
+        None,
+        "{cfg}: control.max_accel_mps2: must be a number, got 'fast'",
+    ),
+    (
+        "missing dbc key",
+        {"can.dbc": DELETE},
+        None,
+        "{cfg}: can.dbc: required: path of the DBC file",
+    ),
+    ("unknown section", {"plugins.x": 1}, None, "{cfg}: plugins: unknown key"),
+    (
+        "timeout below cycle",
+        {"control.feedback_timeout_s": 0.005},
+        None,
+        "{cfg}: control.feedback_timeout_s: must be longer than the feedback cycle (0.01 s), "
+        "got 0.005",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("edits", "dbc", "expected"), [c[1:] for c in CASES], ids=[c[0] for c in CASES]
+)
+def test_broken_config_exits_78_with_exact_line(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    edits: dict[str, object],
+    dbc: str | None,
+    expected: str,
+) -> None:
+    cfg = write_config(tmp_path, edit=edits, dbc_text=dbc)
+    rc = main(["check", "--config", str(cfg)])
+    err = capsys.readouterr().err
+    assert rc == 78
+    want = "candrive: " + expected.format(cfg=cfg, dbc=tmp_path / "diffdrive.dbc", tmp=tmp_path)
+    assert err.strip() == want
+
+
+def test_invalid_yaml_names_the_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = write_config(tmp_path, raw_yaml="robot:\n  kind: differential\n  x: [1, 2\n")
+    assert main(["check", "--config", str(cfg)]) == 78
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"candrive: {cfg}: line 4: invalid YAML: ")
+
+
+def test_missing_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--config", str(tmp_path / "none.yaml")]) == 78
+    assert capsys.readouterr().err.strip() == f"candrive: {tmp_path / 'none.yaml'}: no such file"
+
+
+@pytest.mark.parametrize("name", ["diffdrive.yaml", "articulated.yaml"])
+def test_shipped_configs_pass_check(name: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "candrive", "check", "--config", str(ROOT / "config" / name)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.rstrip().endswith("OK")
+    assert "feedback timeout 0.2 s (derived" in r.stdout
+
+
+def test_bad_config_process_exit_code_is_78(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path, edit={"robot.wheel_separation_m": -0.4})
+    r = subprocess.run(
+        [sys.executable, "-m", "candrive", "check", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 78
+    assert r.stderr.strip() == f"candrive: {cfg}: robot.wheel_separation_m: must be > 0, got -0.4"
+    assert "Traceback" not in r.stderr
+
+
+def test_kind_defaults_and_every_key_in_shipped_configs() -> None:
+    import yaml
+
+    for name, kind in (("diffdrive", "differential"), ("articulated", "articulated")):
+        path = ROOT / "config" / f"{name}.yaml"
+        text = path.read_text()
+        data = yaml.safe_load(text)
+        cfg = load_config(path)
+        assert cfg.kind == kind
+        # every contract key is present (or documented in a comment, for the unset ones)
+        for section, keys in (
+            ("robot", cfg.robot.__dataclass_fields__),
+            ("control", cfg.control.__dataclass_fields__),
+            ("state", cfg.state.__dataclass_fields__),
+        ):
+            for key in keys:
+                assert key in data[section] or f"# {key}:" in text, (name, section, key)
+        for role in DEFAULT_SIGNALS[kind]:
+            assert role in data["can"]["signals"]
+    art = load_config(ROOT / "config" / "articulated.yaml")
+    assert art.control.position_tolerance_m == 0.10
+    assert art.control.heading_tolerance_rad == 0.05
+    assert art.control.v_ahead_mps == 1.0
+
+
+def test_state_file_defaults(tmp_path: Path) -> None:
+    from candrive.config import default_state_file
+
+    assert default_state_file({"STATE_DIRECTORY": "/var/lib/candrive"}) == Path(
+        "/var/lib/candrive/pose.json"
+    )
+    assert default_state_file({"XDG_STATE_HOME": "/x"}) == Path("/x/candrive/pose.json")
+    cfg = write_config(tmp_path, edit={"state.file": "pose.json"})
+    assert load_config(cfg).state.file == tmp_path / "pose.json"
+    assert load_config(cfg).can.dbc == tmp_path / "diffdrive.dbc"
+
+
+def test_configs_are_frozen() -> None:
+    import dataclasses
+
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.robot.wheel_separation_m = 1.0  # type: ignore[misc]
