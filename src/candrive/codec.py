@@ -134,7 +134,7 @@ class FastDecoder:
             assert st is not None
             order = self._order
             if order == list(range(len(order))):
-                self.raw = st.unpack_from  # type: ignore[assignment]
+                self.raw = st.unpack_from
             else:
                 unpack = st.unpack_from
                 self.raw = lambda data: tuple(unpack(data)[i] for i in order)
@@ -199,6 +199,35 @@ class FastDecoder:
             else:
                 out.append(v)
         return tuple(out)
+
+    def raw_batch(self, data: Any) -> list[Any]:
+        """Vectorized :meth:`raw` over an (n, 8) uint8 array of zero-padded payloads.
+
+        Returns one int64 (or float64, for float signals) array per signal.  Works for
+        every non-multiplexed layout; the result equals :meth:`raw` row by row.
+        """
+        import numpy as np
+
+        d = np.ascontiguousarray(data, dtype=np.uint8)
+        le = d.view("<u8").reshape(-1)
+        be = d.view(">u8").reshape(-1).astype(np.uint64)
+        out: list[Any] = []
+        pad = 8 * (8 - self.length)
+        for f in self._fields:
+            src = le if f.little_endian else be
+            shift = f.shift if f.little_endian else f.shift + pad
+            v = (src >> np.uint64(shift)) & np.uint64(f.mask)
+            if f.is_float:
+                if f.length == 32:
+                    out.append(v.astype(np.uint32).view(np.float32).astype(np.float64))
+                else:
+                    out.append(v.view(np.float64))
+            elif f.signed:
+                s = np.int64(64 - f.length)
+                out.append((v.view(np.int64) << s) >> s)
+            else:
+                out.append(v.astype(np.int64))
+        return out
 
     def _raw_cantools(self, data: bytes | bytearray) -> tuple[Any, ...]:
         d = self.message.decode(bytes(data[: self.length]), decode_choices=False, scaling=False)
@@ -290,7 +319,7 @@ class Role:
 
     def to_ours(self, raw: int | float) -> float:
         s = self.signal
-        return ((raw * s.scale + s.offset) - self.c) / self.k
+        return float(((raw * s.scale + s.offset) - self.c) / self.k)
 
     def unit(self) -> str:
         return str(self.signal.unit or "")
@@ -580,8 +609,8 @@ class Codec:
             "control": ("control_command",),
         }
         by_msg: dict[int, list[str]] = {}
-        for names in groups.values():
-            for n in names:
+        for group_roles in groups.values():
+            for n in group_roles:
                 fid = roles[n].message.frame_id
                 if fid in self._input_handlers and fid not in by_msg:
                     raise _role_error(

@@ -1,0 +1,615 @@
+"""``candrive replay``: CAN logs → trajectory, through the daemon's codec and odometry.
+
+Two paths, one answer:
+
+* the reference path reads any format (:mod:`candrive.logs`) and feeds every frame
+  through :class:`~candrive.ingest.Ingest`, exactly as the daemon does;
+* the fast path, for candump ``-L`` text, parses lines in bulk
+  (:mod:`candrive.fastlog`), classifies them with numpy, decodes feedback with the
+  codec's compiled layouts and integrates it with the odometry's batch methods, in
+  chunks so memory stays flat.  Command inputs (SET_POSE, RESET_POSE, goals) and
+  anything it cannot parse in bulk go through the same per-frame code at their place in
+  the stream, so the state never diverges; lines the per-line parser had to read are
+  counted as ``fallback_frames``.
+
+The CSV rows, class counts and JSON summary follow ``INTERFACES.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import math
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from candrive.codec import Codec
+from candrive.config import DIFFERENTIAL, Config, load_config
+from candrive.errors import CandriveError, DataError
+from candrive.fastlog import CAN_ERR_FLAG, parse_chunk
+from candrive.frames import Command, ControlInput, FrameClass, RawFrame, SetPoseInput
+from candrive.ingest import Ingest
+from candrive.kinematics import Pose, wrap_angle
+from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
+from candrive.odometry import OUT_GLITCH, OUT_NONMONO, ArticulatedOdometry, DiffOdometry, Outcome
+
+CHUNK_BYTES = 16 << 20
+PLOT_POINTS = 20_000
+HALF_PI = 0.5 * math.pi
+
+
+class IntervalStats:
+    """Exact linear-interpolation percentiles of integer-µs intervals, in O(distinct) memory.
+
+    ``numpy.percentile``'s default method on the expanded data, computed from counts.
+    """
+
+    def __init__(self) -> None:
+        self._counts: dict[int, int] = {}
+        self.n = 0
+
+    def add(self, intervals_us: npt.NDArray[np.int64]) -> None:
+        if intervals_us.shape[0] == 0:
+            return
+        vals, cnt = np.unique(intervals_us, return_counts=True)
+        c = self._counts
+        for v, k in zip(vals.tolist(), cnt.tolist(), strict=True):
+            c[v] = c.get(v, 0) + k
+        self.n += int(intervals_us.shape[0])
+
+    def percentile_s(self, q: float) -> float | None:
+        if self.n == 0:
+            return None
+        keys = sorted(self._counts)
+        cum = np.cumsum([self._counts[k] for k in keys])
+        h = (self.n - 1) * q / 100.0
+        lo = math.floor(h)
+        hi = min(lo + 1, self.n - 1)
+
+        def at(i: int) -> float:
+            return float(keys[int(np.searchsorted(cum, i, side="right"))]) * 1e-6
+
+        vlo, vhi = at(lo), at(hi)
+        return vlo + (h - lo) * (vhi - vlo)
+
+
+@dataclass
+class ReplayResult:
+    final_pose: Pose
+    distance_m: float
+    updates: int
+    first_t_us: int | None
+    last_t_us: int | None
+    frames: dict[str, int]
+    gaps: int
+    intervals: IntervalStats
+    fast_path: bool
+    fallback_frames: int
+    malformed: list[tuple[str, int, str]] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_t_us is None or self.last_t_us is None:
+            return 0.0
+        return (self.last_t_us - self.first_t_us) * 1e-6
+
+    def as_json(self) -> dict[str, Any]:
+        d = self.duration_s
+        return {
+            "final_pose": {
+                "x": self.final_pose.x,
+                "y": self.final_pose.y,
+                "theta": self.final_pose.theta,
+            },
+            "distance_m": self.distance_m,
+            "duration_s": d,
+            "updates": self.updates,
+            "frames": self.frames,
+            "gaps": self.gaps,
+            "feedback_rate_hz": self.updates / d if d > 0 else 0.0,
+            "interval_p50_s": self.intervals.percentile_s(50),
+            "interval_p99_s": self.intervals.percentile_s(99),
+            "fast_path": self.fast_path,
+            "fallback_frames": self.fallback_frames,
+        }
+
+
+class RowSink:
+    """Receives odometry updates in order: CSV rows, interval statistics, plot samples."""
+
+    def __init__(self, csv: IO[str] | None) -> None:
+        self.csv = csv
+        if csv is not None:
+            csv.write("timestamp,x,y,theta\n")
+        self.intervals = IntervalStats()
+        self.first_t: int | None = None
+        self.last_t: int | None = None
+        self.count = 0
+        self.plot_stride = 1
+        self.plot: list[tuple[float, float, float]] = []
+        self._pending: list[tuple[int, float, float, float]] = []
+
+    def row(self, t_us: int, pose: Pose) -> None:
+        self._pending.append((t_us, pose.x, pose.y, pose.theta))
+        if len(self._pending) >= 4096:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        p = self._pending
+        self._pending = []
+        t = np.fromiter((r[0] for r in p), np.int64, len(p))
+        self.rows(
+            t, np.array([r[1] for r in p]), np.array([r[2] for r in p]), np.array([r[3] for r in p])
+        )
+
+    def rows(
+        self,
+        t_us: npt.NDArray[np.int64],
+        x: npt.NDArray[np.float64],
+        y: npt.NDArray[np.float64],
+        theta: npt.NDArray[np.float64],
+    ) -> None:
+        n = t_us.shape[0]
+        if n == 0:
+            return
+        if self._pending:
+            self.flush()
+        if self.last_t is not None:
+            self.intervals.add(np.diff(t_us, prepend=np.int64(self.last_t)))
+        else:
+            self.intervals.add(np.diff(t_us))
+            self.first_t = int(t_us[0])
+        self.last_t = int(t_us[-1])
+        if self.csv is not None:
+            ts = (t_us / 1e6).tolist()
+            self.csv.write(
+                "".join(
+                    f"{a!r},{b!r},{c!r},{d!r}\n"
+                    for a, b, c, d in zip(ts, x.tolist(), y.tolist(), theta.tolist(), strict=True)
+                )
+            )
+        # plot samples: every stride-th row, the stride doubling to bound memory
+        start = (-self.count) % self.plot_stride
+        sel = slice(start, None, self.plot_stride)
+        self.plot.extend(zip(x[sel].tolist(), y[sel].tolist(), theta[sel].tolist(), strict=True))
+        self.count += n
+        while len(self.plot) > 2 * PLOT_POINTS:
+            self.plot = self.plot[::2]
+            self.plot_stride *= 2
+
+
+@dataclass
+class ReplayOptions:
+    strict: bool = False
+    log_channel: str | None = None
+    start: Pose = Pose(0.0, 0.0, 0.0)
+    odometry_only: bool = False
+    fast: bool = True
+    progress: bool = False
+
+
+class Replayer:
+    """Runs logs through one :class:`Ingest`, so the pose carries across files."""
+
+    def __init__(self, cfg: Config, codec: Codec, opts: ReplayOptions, sink: RowSink) -> None:
+        self.cfg = cfg
+        self.codec = codec
+        self.opts = opts
+        self.sink = sink
+        self.ingest = Ingest(cfg, codec, opts.start)
+        self.fallback_frames = 0
+        self.all_fast = True
+        self.malformed: list[tuple[str, int, str]] = []
+
+    # --------------------------------------------------------------- events
+    def _apply_input(self, payload: Any) -> None:
+        if self.opts.odometry_only:
+            return
+        events = (
+            payload
+            if isinstance(payload, tuple) and not hasattr(payload, "_fields")
+            else (payload,)
+        )
+        for ev in events:
+            if isinstance(ev, SetPoseInput):
+                self.ingest.odometry.set_pose(Pose(ev.x, ev.y, ev.theta))
+            elif isinstance(ev, ControlInput) and ev.command is Command.RESET_POSE:
+                self.ingest.odometry.set_pose(Pose(0.0, 0.0, 0.0))
+
+    def _feed_one(self, frame: Any, t_us: int) -> None:
+        cls, payload = self.ingest.feed(frame, t_us)
+        if cls is FrameClass.FEEDBACK and payload is Outcome.UPDATE:
+            odo = self.ingest.odometry
+            t = odo.last_update_t_us
+            assert t is not None
+            self.sink.row(t, odo.pose)
+        elif cls is FrameClass.COMMAND_INPUT:
+            self._apply_input(payload)
+
+    def _malformed(self, path: Path, lineno: int, reason: str) -> None:
+        self.ingest.frames.add(FrameClass.MALFORMED_LINE)
+        self.malformed.append((str(path), lineno, reason))
+
+    # --------------------------------------------------------------- reference path
+    def replay_reference(self, path: Path) -> None:
+        self.ingest.odometry.new_baseline()
+        want = self.opts.log_channel
+
+        def bad(lineno: int, reason: str) -> None:
+            self._malformed(path, lineno, reason)
+
+        for msg in iter_messages(path, strict=self.opts.strict, on_malformed=bad):
+            if want is not None and str(msg.channel) != want:
+                continue
+            self._feed_one(msg, round(msg.timestamp * 1e6))
+        self.sink.flush()
+
+    # --------------------------------------------------------------- fast path
+    def replay_fast(self, path: Path) -> None:
+        self.ingest.odometry.new_baseline()
+        fmt, compressed = log_format(path)
+        assert fmt == ".log"
+        size = path.stat().st_size
+        progress = self.opts.progress and size > (64 << 20)
+        opener = gzip.open if compressed else open
+        lineno = 0
+        done = 0
+        with opener(path, "rb") as f:
+            tail = b""
+            while True:
+                block = f.read(CHUNK_BYTES)
+                if not block:
+                    if tail:
+                        lineno = self._chunk(path, tail + b"\n", lineno)
+                    break
+                buf = tail + block
+                cut = buf.rfind(b"\n")
+                if cut < 0:
+                    tail = buf
+                    continue
+                tail = buf[cut + 1 :]
+                lineno = self._chunk(path, buf[: cut + 1], lineno)
+                if progress:
+                    done = f.tell() if not compressed else done + len(block)
+                    pct = min(100.0, 100.0 * done / size) if not compressed else 0.0
+                    msg = f"{pct:5.1f} %" if not compressed else f"{done >> 20} MiB"
+                    print(f"\rcandrive replay: {path.name} {msg}", end="", file=sys.stderr)
+        if progress:
+            print("", file=sys.stderr)
+        self.sink.flush()
+
+    def _chunk(self, path: Path, buf: bytes, lineno0: int) -> int:
+        """Process one chunk of whole lines; returns the line count so far."""
+        codec = self.codec
+        ing = self.ingest
+        frames = ing.frames
+        want = self.opts.log_channel
+        pc = parse_chunk(buf, None if want is None else want.encode())
+        keep = pc.channel_ok
+        li = pc.line_index[keep]
+        t = pc.t_us[keep]
+        cid = pc.can_id[keep]
+        ext = pc.extended[keep]
+        rem = pc.remote[keep]
+        fd = pc.fd[keep]
+        dlc = pc.dlc[keep]
+        data = pc.data[keep]
+        m = li.shape[0]
+        # classes in the contract's order (codes index CLASS_ORDER)
+        cls = np.full(m, -1, np.int8)
+        code = {c: i for i, c in enumerate(FrameClass)}
+
+        def assign(mask: npt.NDArray[np.bool_], c: FrameClass) -> None:
+            cls[(cls < 0) & mask] = code[c]
+
+        err = ext & ((cid & CAN_ERR_FLAG) != 0)
+        assign(err, FrameClass.ERROR_FRAME)
+        assign(rem, FrameClass.REMOTE)
+        assign(fd, FrameClass.FD_UNEXPECTED)
+        idm = cid & 0x1FFFFFFF
+        ours = np.isin(idm, np.fromiter(codec.our_ids, np.int64))
+        assign(ext & ours, FrameClass.EXTENDED_COLLISION)
+        assign(ext, FrameClass.UNKNOWN_ID)
+        inputs = np.isin(idm, np.fromiter(codec.input_ids, np.int64))
+        outputs = np.isin(idm, np.fromiter(codec.output_ids, np.int64))
+        assign(~inputs & outputs, FrameClass.OWN_OUTPUT)
+        assign(~inputs, FrameClass.UNKNOWN_ID)
+        assign(dlc == 0, FrameClass.EMPTY)
+        need_len = np.zeros(m, np.int64)
+        for fid in codec.input_ids:
+            need_len[idm == fid] = codec.db.get_message_by_frame_id(fid).length
+        assign(dlc < need_len, FrameClass.WRONG_DLC)
+        undecided = cls < 0
+        fb_ids = sorted(codec.feedback_ids)
+        is_fb = undecided & np.isin(idm, np.array(fb_ids, np.int64))
+        # command inputs (and slow lines) are per-frame events at their place in the stream
+        is_event = undecided & ~is_fb
+        # decode feedback and mark out-of-range
+        fb_idx = np.flatnonzero(is_fb)
+        odo = ing.odometry
+        diff = self.cfg.robot.kind == DIFFERENTIAL
+        dec_vals: dict[int, list[Any]] = {}
+        for fid in fb_ids:
+            sel = fb_idx[idm[fb_idx] == fid]
+            dec_vals[fid] = [sel, *codec.feedback_decoders[fid].raw_batch(data[sel])]
+        if not diff:
+            fid = fb_ids[0]
+            sel, sp, jr = dec_vals[fid]
+            r = codec.roles["joint_angle"]
+            phi = ((jr * r.signal.scale + r.signal.offset) - r.c) / r.k
+            bad = ~(np.abs(phi) < HALF_PI)
+            if r.signal.is_float or codec.roles["speed"].signal.is_float:
+                bad |= ~np.isfinite(sp.astype(np.float64))
+            cls[sel[bad]] = code[FrameClass.OUT_OF_RANGE]
+            is_fb[sel[bad]] = False
+            phi_full = np.zeros(m)
+            phi_full[sel] = phi
+            sp_full = np.zeros(m, sp.dtype)
+            sp_full[sel] = sp
+        else:
+            raw_l = np.zeros(m, np.int64)
+            raw_r = np.zeros(m, np.int64)
+            side = np.zeros(m, np.int64)
+            if not codec.split:
+                sel, a, b = dec_vals[fb_ids[0]]
+                raw_l[sel], raw_r[sel] = a, b
+            else:
+                for s, role in ((0, "left_count"), (1, "right_count")):
+                    fid = codec.roles[role].message.frame_id
+                    sel, v = dec_vals[fid]
+                    raw_l[sel] = v
+                    side[sel] = s
+        # interleave: vector lines (by chunk line index) and slow lines, in line order
+        slow = pc.slow_lines
+        ev_lines = np.concatenate((li[is_event], slow))
+        ev_kind = np.concatenate((np.flatnonzero(is_event), -1 - np.arange(slow.shape[0])))
+        order = np.argsort(ev_lines, kind="stable")
+        ev_lines, ev_kind = ev_lines[order], ev_kind[order]
+        fb_pos = np.flatnonzero(is_fb)
+        fb_lines = li[fb_pos]
+        cut = np.searchsorted(fb_lines, ev_lines)  # feedback before each event
+        prev = 0
+        for k in range(ev_lines.shape[0] + 1):
+            hi = int(cut[k]) if k < ev_lines.shape[0] else fb_pos.shape[0]
+            if hi > prev:
+                seg = fb_pos[prev:hi]
+                if diff:
+                    assert isinstance(odo, DiffOdometry)
+                    if codec.split:
+                        res = odo.feed_split_batch(side[seg], t[seg], raw_l[seg])
+                    else:
+                        res = odo.feed_batch(t[seg], raw_l[seg], raw_r[seg])
+                else:
+                    assert isinstance(odo, ArticulatedOdometry)
+                    res = odo.feed_batch(t[seg], sp_full[seg], phi_full[seg])
+                oc = res.frame_outcomes
+                ng = int(np.count_nonzero(oc == OUT_GLITCH))
+                nn = int(np.count_nonzero(oc == OUT_NONMONO))
+                frames.add(FrameClass.GLITCH, ng)
+                frames.add(FrameClass.NON_MONOTONIC, nn)
+                frames.add(FrameClass.FEEDBACK, seg.shape[0] - ng - nn)
+                self.sink.rows(res.t_us, res.x, res.y, res.theta)
+                prev = hi
+            if k == ev_lines.shape[0]:
+                break
+            j = int(ev_kind[k])
+            if j >= 0:
+                frame = RawFrame(int(idm[j]), bytes(data[j, : dlc[j]]))
+                self._feed_one(frame, int(t[j]))
+            else:
+                i = int(ev_lines[k])
+                text = buf[int(pc.starts[i]) : int(pc.ends[i])].decode("ascii", errors="replace")
+                self._slow_line(path, text, lineno0 + i + 1)
+        # count the vector-classified, non-feedback, non-event lines
+        decided = cls >= 0
+        if np.any(decided):
+            for ci, n in enumerate(np.bincount(cls[decided], minlength=len(code)).tolist()):
+                if n:
+                    frames.add(list(FrameClass)[ci], n)
+        return lineno0 + pc.nlines
+
+    def _slow_line(self, path: Path, text: str, lineno: int) -> None:
+        try:
+            msg = parse_candump_line(text)
+        except ValueError as e:
+            if self.opts.strict:
+                raise DataError(
+                    f"malformed candump line: {e}", file=path, where=f"line {lineno}"
+                ) from None
+            self._malformed(path, lineno, str(e))
+            return
+        if msg is None:
+            return
+        if self.opts.log_channel is not None and str(msg.channel) != self.opts.log_channel:
+            return
+        self.fallback_frames += 1
+        self._feed_one(msg, round(msg.timestamp * 1e6))
+
+    # --------------------------------------------------------------- driver
+    def run(self, paths: list[Path]) -> ReplayResult:
+        for p in paths:
+            check_exists(p)
+            log_format(p)
+        for p in paths:
+            fmt, _ = log_format(p)
+            if self.opts.fast and fmt == ".log":
+                self.replay_fast(p)
+            else:
+                self.all_fast = False
+                self.replay_reference(p)
+        odo = self.ingest.odometry
+        return ReplayResult(
+            final_pose=odo.pose,
+            distance_m=odo.distance_m,
+            updates=self.sink.count,
+            first_t_us=self.sink.first_t,
+            last_t_us=self.sink.last_t,
+            frames=self.ingest.frames.as_dict(),
+            gaps=odo.stats.gaps,
+            intervals=self.sink.intervals,
+            fast_path=self.all_fast,
+            fallback_frames=self.fallback_frames,
+            malformed=self.malformed,
+        )
+
+
+def parse_pose(text: str, what: str = "--start") -> Pose:
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+        raise CandriveError(f"{what}: expected X,Y,THETA (three numbers), got {text!r}")
+    return Pose(parts[0], parts[1], wrap_angle(parts[2]))
+
+
+def replay(
+    cfg: Config, paths: list[Path], opts: ReplayOptions, csv: IO[str] | None = None
+) -> ReplayResult:
+    """Replay logs in order; the library entry point (the CLI wraps it)."""
+    codec = Codec(cfg)
+    sink = RowSink(csv)
+    return Replayer(cfg, codec, opts, sink).run(paths)
+
+
+def _human(res: ReplayResult, out: IO[str]) -> None:
+    j = res.as_json()
+    p = res.final_pose
+    w = out.write
+    w(
+        f"final pose   x {p.x:.6f} m, y {p.y:.6f} m, theta {p.theta:.6f} rad "
+        f"({math.degrees(p.theta):.2f}°)\n"
+    )
+    w(
+        f"distance     {res.distance_m:.3f} m in {res.duration_s:.3f} s, {res.updates} updates, "
+        f"{res.gaps} gaps\n"
+    )
+    rate = j["feedback_rate_hz"]
+    p50, p99 = j["interval_p50_s"], j["interval_p99_s"]
+    iv = (
+        f"interval p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms"
+        if p50 is not None
+        else "no intervals"
+    )
+    w(f"feedback     {rate:.2f} Hz; {iv}\n")
+    w("frames      ")
+    nz = {k: v for k, v in res.frames.items() if v}
+    w(" " + ", ".join(f"{k} {v}" for k, v in nz.items()) + ("\n" if nz else " none\n"))
+    path = "fast path (bulk candump parser)" if res.fast_path else "reference path"
+    w(f"path         {path}; fallback frames {res.fallback_frames}\n")
+    for f, line, reason in res.malformed[:5]:
+        w(f"malformed    {f}: line {line}: {reason}\n")
+    if len(res.malformed) > 5:
+        w(f"malformed    … and {len(res.malformed) - 5} more\n")
+
+
+def plot_trajectory(
+    res: ReplayResult, samples: list[tuple[float, float, float]], path: Path, title: str
+) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    if samples:
+        xs = [s[0] for s in samples]
+        ys = [s[1] for s in samples]
+        ax.plot(xs, ys, "-", color="tab:blue", lw=1.5, label="odometry")
+        step = max(1, len(samples) // 25)
+        hx = xs[::step]
+        hy = ys[::step]
+        ht = [s[2] for s in samples[::step]]
+        span = max(max(xs) - min(xs), max(ys) - min(ys), 1e-3)
+        ax.quiver(
+            hx,
+            hy,
+            np.cos(ht),
+            np.sin(ht),
+            angles="xy",
+            scale_units="xy",
+            scale=25 / span,
+            width=0.004,
+            color="tab:gray",
+            label="heading",
+        )
+        ax.plot(xs[0], ys[0], "o", color="tab:green", ms=9, label="start")
+        ax.plot(xs[-1], ys[-1], "s", color="tab:red", ms=9, label="end")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    start = parse_pose(args.start) if args.start else Pose(0.0, 0.0, 0.0)
+    opts = ReplayOptions(
+        strict=args.strict,
+        log_channel=args.log_channel,
+        start=start,
+        odometry_only=args.odometry_only,
+        fast=not args.no_fast,
+        progress=sys.stderr.isatty(),
+    )
+    if args.plot is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    csv_file: IO[str] | None = None
+    tmp_csv: Path | None = None
+    try:
+        if args.csv is not None:
+            tmp_csv = args.csv.with_name(args.csv.name + ".part")
+            csv_file = open(tmp_csv, "w", encoding="ascii", newline="\n")  # noqa: SIM115
+        codec = Codec(cfg)
+        sink = RowSink(csv_file)
+        res = Replayer(cfg, codec, opts, sink).run(list(args.logs))
+        if csv_file is not None:
+            csv_file.close()
+            assert tmp_csv is not None
+            os.replace(tmp_csv, args.csv)
+            csv_file = None
+    finally:
+        if csv_file is not None:
+            csv_file.close()
+            if tmp_csv is not None:
+                tmp_csv.unlink(missing_ok=True)
+    if args.plot is not None:
+        plot_trajectory(res, sink.plot, args.plot, ", ".join(p.name for p in args.logs))
+    if args.json:
+        if sys.stdout.isatty():
+            _human(res, sys.stderr)
+        print(json.dumps(res.as_json()))
+    else:
+        _human(res, sys.stdout)
+    return 0
+
+
+def iter_rows_csv(path: Path) -> Iterator[tuple[float, float, float, float]]:
+    """Read a replay CSV back (for tests and tools)."""
+    with open(path, encoding="ascii") as f:
+        header = f.readline().strip()
+        if header != "timestamp,x,y,theta":
+            raise DataError("not a replay CSV", file=path, where="line 1")
+        for line in f:
+            a, b, c, d = line.split(",")
+            yield float(a), float(b), float(c), float(d)

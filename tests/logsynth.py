@@ -1,0 +1,269 @@
+"""Synthetic CAN logs from known motions, with an independent high-precision reference.
+
+Run as a script to (re)generate the logs shipped in ``tests/data/``:
+
+    .venv/bin/python -m tests.logsynth
+
+The reference pose is computed here with mpmath from the same integers the log carries
+(encoder counts; raw speed × integer µs), using the seed's ICC rotation literally in
+40-digit arithmetic; it shares no code with candrive.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import random
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import mpmath
+
+DATA = Path(__file__).resolve().parent / "data"
+T0_US = 1_765_500_000_000_000  # 2025-12-12, epoch µs
+
+
+@dataclass(frozen=True)
+class Line:
+    t_us: int
+    can_id: int
+    data: bytes
+    extended: bool = False
+    remote: bool = False
+    fd: bool = False
+    error: bool = False
+    channel: str = "can0"
+    raw: str | None = None  # a literal (possibly malformed) line instead
+
+    def text(self) -> str:
+        if self.raw is not None:
+            return self.raw
+        ts = f"({self.t_us // 1_000_000}.{self.t_us % 1_000_000:06d})"
+        if self.error:
+            ident = f"{0x20000000 | self.can_id:08X}"
+        elif self.extended:
+            ident = f"{self.can_id:08X}"
+        else:
+            ident = f"{self.can_id:03X}"
+        if self.remote:
+            body = "R"
+        elif self.fd:
+            body = "#0" + self.data.hex().upper()
+        else:
+            body = self.data.hex().upper()
+        return f"{ts} {self.channel} {ident}#{body}"
+
+
+def write_log(path: Path, lines: Iterable[Line]) -> None:
+    with open(path, "w", encoding="ascii", newline="\n") as f:
+        for ln in lines:
+            f.write(ln.text() + "\n")
+
+
+def s32(v: int) -> int:
+    v &= 0xFFFFFFFF
+    return v - (1 << 32) if v >= 1 << 31 else v
+
+
+def enc_frame(left: int, right: int) -> bytes:
+    return (s32(left) & 0xFFFFFFFF).to_bytes(4, "little") + (s32(right) & 0xFFFFFFFF).to_bytes(
+        4, "little"
+    )
+
+
+def machine_state(speed_raw: int, joint_raw: int) -> bytes:
+    return (
+        (speed_raw & 0xFFFF).to_bytes(2, "little")
+        + (joint_raw & 0xFFFF).to_bytes(2, "little")
+        + bytes(4)
+    )
+
+
+def diff_motion(seed: int, nframes: int, per_frame_max: int = 90) -> list[tuple[int, int]]:
+    """Smoothly varying wheel increments (counts per 10 ms frame), within the gate."""
+    rng = random.Random(seed)
+    out = []
+    vl = vr = 0.0
+    for _ in range(nframes):
+        vl = max(-per_frame_max, min(per_frame_max, vl + rng.uniform(-4, 4)))
+        vr = max(-per_frame_max, min(per_frame_max, vr + rng.uniform(-4, 4)))
+        out.append((round(vl), round(vr)))
+    return out
+
+
+def reference_diff(
+    incs: list[tuple[int, int]],
+    step: float,
+    sep: float,
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> dict[str, float]:
+    with mpmath.workdps(40):
+        s, l = mpmath.mpf(step), mpmath.mpf(sep)
+        x, y, th = (mpmath.mpf(v) for v in start)
+        dist = mpmath.mpf(0)
+        for n_l, n_r in incs:
+            dist += abs(mpmath.mpf(n_l + n_r) * s / 2)
+            if n_l == n_r:
+                x += n_l * s * mpmath.cos(th)
+                y += n_l * s * mpmath.sin(th)
+                continue
+            r = l / 2 * (n_l + n_r) / (n_r - n_l)
+            w = (n_r - n_l) * s / l
+            icx, icy = x - r * mpmath.sin(th), y + r * mpmath.cos(th)
+            x, y = (
+                mpmath.cos(w) * (x - icx) - mpmath.sin(w) * (y - icy) + icx,
+                mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy,
+            )
+            th += w
+        th_w = th - 2 * mpmath.pi * mpmath.floor((th + mpmath.pi) / (2 * mpmath.pi))
+        return {"x": float(x), "y": float(y), "theta": float(th_w), "distance_m": float(dist)}
+
+
+def reference_articulated(
+    samples: list[tuple[int, int, int]],
+    a: float,
+    b: float,
+    speed_scale: float,
+    joint_scale: float,
+    timeout_us: int,
+) -> dict[str, float]:
+    """Zero-order hold of (t_us, speed_raw, joint_raw) samples, seed Appendix 1 literally."""
+    with mpmath.workdps(40):
+        A, B = mpmath.mpf(a), mpmath.mpf(b)
+        x = y = th = dist = mpmath.mpf(0)
+        for (t0, v_raw, j_raw), (t1, _, _) in itertools.pairwise(samples):
+            dt_us = t1 - t0
+            if dt_us > timeout_us:
+                continue
+            # the log carries integers; the contract integrates raw speed × integer µs
+            ds = mpmath.mpf(v_raw * dt_us) * mpmath.mpf(speed_scale) * mpmath.mpf("1e-6")
+            phi = mpmath.mpf(float(j_raw * joint_scale))
+            dist += abs(ds)
+            if phi == 0:
+                x += ds * mpmath.cos(th)
+                y += ds * mpmath.sin(th)
+                continue
+            r = (A + B / mpmath.cos(phi)) / mpmath.tan(phi)  # [1]
+            w = ds / r  # ω·δt [2, 4]
+            icx, icy = x - r * mpmath.sin(th), y + r * mpmath.cos(th)  # [3]
+            x, y = (
+                mpmath.cos(w) * (x - icx) - mpmath.sin(w) * (y - icy) + icx,  # [6]
+                mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy,
+            )  # [7]
+            th += w  # [5]
+        th_w = th - 2 * mpmath.pi * mpmath.floor((th + mpmath.pi) / (2 * mpmath.pi))
+        return {"x": float(x), "y": float(y), "theta": float(th_w), "distance_m": float(dist)}
+
+
+def other_traffic(rng: random.Random, t_us: int) -> Line:
+    cid = rng.choice([0x0C1, 0x2A0, 0x3F5, 0x7DF, 0x123])
+    return Line(
+        t_us + rng.randrange(1, 4000),
+        cid,
+        bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
+    )
+
+
+def diff_log_lines(
+    incs: list[tuple[int, int]],
+    start_count: int,
+    *,
+    seed: int = 1,
+    other_ratio: float = 0.3,
+    t0_us: int = T0_US,
+) -> Iterator[Line]:
+    rng = random.Random(seed)
+    cl = cr = start_count
+    t = t0_us
+    yield Line(t, 0x100, enc_frame(cl, cr))
+    for a, b in incs:
+        t += 10_000
+        cl += a
+        cr += b
+        while rng.random() < other_ratio / (1 + other_ratio) * 1.4:
+            yield other_traffic(rng, t - 10_000)
+            if rng.random() < 0.5:
+                break
+        yield Line(t, 0x100, enc_frame(cl, cr))
+
+
+def wrapping_start(incs: list[tuple[int, int]]) -> int:
+    """A start count from which the left counter crosses the 32-bit wrap during the run."""
+    run = peak = trough = 0
+    for a, _ in incs:
+        run += a
+        peak, trough = max(peak, run), min(trough, run)
+    if peak >= -trough:
+        return 2**31 - 1 - peak // 2  # crosses upward through +2^31
+    return -(2**31) - trough // 2  # crosses downward through −2^31
+
+
+def make_diff_shipped() -> None:
+    incs = diff_motion(seed=7, nframes=6000)
+    start = wrapping_start(incs)
+    write_log(DATA / "diffdrive_wrap.log", diff_log_lines(incs, start))
+    ref = reference_diff(incs, 1e-4, 0.40)
+    (DATA / "diffdrive_wrap.json").write_text(
+        json.dumps(
+            {
+                "final_pose": {k: ref[k] for k in ("x", "y", "theta")},
+                "distance_m": ref["distance_m"],
+                "updates": len(incs) + 1,
+                "start_count": start,
+                "config": "config/diffdrive.yaml",
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+
+
+def art_motion(seed: int, nframes: int, timeout_us: int) -> list[tuple[int, int, int]]:
+    rng = random.Random(seed)
+    t = T0_US
+    v = 0.0
+    j = 0.0
+    out = []
+    for k in range(nframes):
+        v = max(-500.0, min(2500.0, v + rng.uniform(-40, 60)))
+        j = max(-7000.0, min(7000.0, j + rng.uniform(-150, 150)))
+        out.append((t, round(v), round(j)))
+        t += 20_000 + rng.randrange(-1500, 1500)
+        if k == nframes // 2:
+            t += timeout_us + 50_000  # one gap, which is not integrated
+    return out
+
+
+def art_log_lines(samples: list[tuple[int, int, int]], seed: int = 2) -> Iterator[Line]:
+    rng = random.Random(seed)
+    for t, v, j in samples:
+        if rng.random() < 0.3:
+            yield other_traffic(rng, t - 20_000)
+        yield Line(t, 0x110, machine_state(v, j))
+
+
+def make_art_shipped() -> None:
+    samples = art_motion(seed=11, nframes=3000, timeout_us=200_000)
+    write_log(DATA / "articulated.log", art_log_lines(samples))
+    ref = reference_articulated(samples, 1.5, 2.0, 0.001, 0.0001, 200_000)
+    (DATA / "articulated.json").write_text(
+        json.dumps(
+            {
+                "final_pose": {k: ref[k] for k in ("x", "y", "theta")},
+                "distance_m": ref["distance_m"],
+                "updates": len(samples),
+                "gaps": 1,
+                "config": "config/articulated.yaml",
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+
+
+if __name__ == "__main__":
+    DATA.mkdir(exist_ok=True)
+    make_diff_shipped()
+    make_art_shipped()
+    print("wrote", *sorted(p.name for p in DATA.glob("*.log")))

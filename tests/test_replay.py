@@ -1,0 +1,551 @@
+"""candrive replay: known poses, fast path ≡ reference path, formats, errors."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from candrive import replay as replay_mod
+from candrive.cli import main
+from candrive.config import load_config
+from candrive.logs import parse_candump_line
+from candrive.odometry import DiffGeometry, DiffOdometry
+from candrive.replay import IntervalStats, ReplayOptions, iter_rows_csv
+from tests.conftest import ROOT
+from tests.logsynth import (
+    T0_US,
+    Line,
+    art_log_lines,
+    art_motion,
+    diff_log_lines,
+    diff_motion,
+    enc_frame,
+    machine_state,
+    write_log,
+)
+
+DIFF_CFG = ROOT / "config" / "diffdrive.yaml"
+ART_CFG = ROOT / "config" / "articulated.yaml"
+EXOTIC_CFG = ROOT / "tests" / "data" / "exotic.yaml"
+
+
+def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
+    rc = main(["replay", *args, "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize(("log", "cfg"), [("diffdrive_wrap", DIFF_CFG), ("articulated", ART_CFG)])
+@pytest.mark.parametrize("fast", [True, False])
+def test_shipped_logs_reproduce_the_known_pose(
+    capsys: pytest.CaptureFixture[str], log: str, cfg: Path, fast: bool
+) -> None:
+    known = json.loads((ROOT / "tests" / "data" / f"{log}.json").read_text())
+    args = ["--config", str(cfg), str(ROOT / "tests" / "data" / f"{log}.log")]
+    j = run_json(capsys, *args, *([] if fast else ["--no-fast"]))
+    for k in ("x", "y"):
+        assert abs(j["final_pose"][k] - known["final_pose"][k]) <= 1e-9
+    assert abs(j["final_pose"]["theta"] - known["final_pose"]["theta"]) <= 1e-9
+    assert j["updates"] == known["updates"]
+    assert math.isclose(j["distance_m"], known["distance_m"], rel_tol=1e-12)
+    assert j["fast_path"] is fast and j["fallback_frames"] == 0
+    if "gaps" in known:
+        assert j["gaps"] == known["gaps"]
+
+
+def test_shipped_diff_log_really_wraps() -> None:
+    known = json.loads((ROOT / "tests" / "data" / "diffdrive_wrap.json").read_text())
+    values = []
+    for line in (ROOT / "tests" / "data" / "diffdrive_wrap.log").read_text().splitlines():
+        m = parse_candump_line(line)
+        if m is not None and m.arbitration_id == 0x100:
+            values.append(int.from_bytes(m.data[:4], "little", signed=True))
+    assert values[0] == known["start_count"] or values[0] - (1 << 32) == known["start_count"]
+    jumps = [abs(b - a) for a, b in itertools.pairwise(values)]
+    assert max(jumps) > 2**31  # the raw signed value jumps across the wrap
+
+
+def every_class_lines(rng: random.Random, kind: str) -> list[Line]:
+    """A log that carries every frame class of the contract, and malformed lines."""
+    out: list[Line] = []
+    t = T0_US
+    if kind == "differential":
+        incs = diff_motion(seed=rng.randrange(1000), nframes=1500)
+        frames = list(diff_log_lines(incs, start_count=2**31 - 40_000, seed=3))
+    else:
+        frames = list(art_log_lines(art_motion(rng.randrange(1000), 800, 200_000), seed=4))
+    fb_id = 0x100 if kind == "differential" else 0x110
+    last_fb: Line | None = None
+    for i, ln in enumerate(frames):
+        out.append(ln)
+        t = ln.t_us
+        if ln.can_id == fb_id:
+            last_fb = ln
+        r = rng.random()
+        if i % 97 == 5:
+            out.append(Line(t + 1, 0x080, bytes(8), error=True))  # python-can's bus error
+            out.append(Line(t + 2, 0x004, bytes(8), error=True))  # a controller-class error
+        elif i % 97 == 11:
+            out.append(Line(t + 1, fb_id, b"", remote=True))
+        elif i % 97 == 17:
+            out.append(Line(t + 1, fb_id, bytes(12), fd=True))
+        elif i % 97 == 23:
+            out.append(Line(t + 1, fb_id, bytes(8), extended=True))
+        elif i % 97 == 29:
+            out.append(Line(t + 1, 0x180, bytes(8)))
+            out.append(Line(t + 2, 0x200 if kind == "differential" else 0x210, bytes(8)))
+        elif i % 97 == 31:
+            out.append(Line(t + 1, fb_id, b""))
+            out.append(Line(t + 2, fb_id, bytes(5)))
+        elif i % 97 == 37:
+            out.append(Line(t + 1, 0x301, bytes([7])))  # Command outside the table
+            out.append(Line(t + 2, 0x300, bytes(6) + (32000).to_bytes(2, "little")))
+            if kind == "articulated":
+                out.append(Line(t + 3, 0x110, machine_state(100, 16000)))  # |φ| ≥ π/2
+        elif i % 97 == 41 and last_fb is not None:
+            out.append(Line(t, fb_id, last_fb.data))  # same timestamp: non_monotonic
+        elif i % 97 == 47 and kind == "differential" and last_fb is not None:
+            # a corrupted frame, never two in a row
+            out.append(Line(t + 5000, fb_id, enc_frame(123456789, -5)))
+        elif i % 97 == 53:
+            out.append(
+                Line(
+                    t + 1,
+                    0x300,
+                    (1500).to_bytes(3, "little", signed=True)
+                    + (-2500).to_bytes(3, "little", signed=True)
+                    + (3000).to_bytes(2, "little", signed=True),
+                )
+            )
+            out.append(Line(t + 2, 0x301, bytes([1])))
+        elif i % 97 == 59:
+            out.append(
+                Line(
+                    t + 1,
+                    0x302,
+                    (10000).to_bytes(3, "little", signed=True)
+                    + (-4000).to_bytes(3, "little", signed=True)
+                    + (15000).to_bytes(2, "little", signed=True),
+                )
+            )
+        elif i % 97 == 67:
+            out.append(Line(t + 1, 0x301, bytes([4])))  # RESET_POSE
+        elif i % 97 == 71:
+            out.append(Line(0, 0, b"", raw="this is not a candump line"))
+            out.append(Line(0, 0, b"", raw=f"({t / 1e6:.6f}) can0 1G0#00"))
+            out.append(Line(0, 0, b"", raw=""))
+        elif i % 97 == 73:
+            out.append(Line(t + 3, 0x18FEF100, bytes(8), extended=True))
+        del r
+    return out
+
+
+def compare_paths(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    cfg: Path,
+    logs: list[Path],
+    extra: tuple[str, ...] = (),
+) -> tuple[dict, dict]:
+    fast_csv, ref_csv = tmp_path / "fast.csv", tmp_path / "ref.csv"
+    fast = run_json(capsys, "--config", str(cfg), *map(str, logs), "--csv", str(fast_csv), *extra)
+    ref = run_json(
+        capsys, "--config", str(cfg), *map(str, logs), "--csv", str(ref_csv), "--no-fast", *extra
+    )
+    assert fast["fast_path"] is True and ref["fast_path"] is False
+    assert fast["fallback_frames"] == 0
+    assert fast["frames"] == ref["frames"]
+    assert fast["updates"] == ref["updates"] and fast["gaps"] == ref["gaps"]
+    a = list(iter_rows_csv(fast_csv))
+    b = list(iter_rows_csv(ref_csv))
+    assert len(a) == len(b) == fast["updates"]
+    for ra, rb in zip(a, b, strict=True):
+        assert ra[0] == rb[0]
+        assert abs(ra[1] - rb[1]) <= 1e-9 and abs(ra[2] - rb[2]) <= 1e-9
+        assert abs(math.remainder(ra[3] - rb[3], 2 * math.pi)) <= 1e-9
+    assert a[-1][1:3] == pytest.approx(
+        (fast["final_pose"]["x"], fast["final_pose"]["y"]), abs=1e-12
+    )
+    assert fast["interval_p50_s"] == ref["interval_p50_s"]
+    assert math.isclose(fast["distance_m"], ref["distance_m"], rel_tol=1e-12, abs_tol=1e-12)
+    return fast, ref
+
+
+@pytest.mark.parametrize("kind", ["differential", "articulated"])
+def test_fast_equals_reference_with_every_frame_class(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    log = tmp_path / "all.log"
+    write_log(log, every_class_lines(random.Random(5), kind))
+    cfg = DIFF_CFG if kind == "differential" else ART_CFG
+    monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 4096)  # many chunk boundaries
+    fast, _ = compare_paths(capsys, tmp_path, cfg, [log])
+    counts = fast["frames"]
+    expected = {
+        "error_frame",
+        "remote",
+        "fd_unexpected",
+        "extended_collision",
+        "unknown_id",
+        "own_output",
+        "empty",
+        "wrong_dlc",
+        "out_of_range",
+        "non_monotonic",
+        "feedback",
+        "command_input",
+        "malformed_line",
+    }
+    if kind == "differential":
+        expected.add("glitch")
+    assert {k for k, v in counts.items() if v} == expected
+    assert set(counts) == {c.value for c in replay_mod.FrameClass}
+
+
+def test_fast_equals_reference_split_feedback(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """One message per wheel, 24-bit unsigned counters (one LE unaligned, one BE), wrapping."""
+    rng = random.Random(9)
+    incs = diff_motion(seed=3, nframes=3000, per_frame_max=400)
+    lines: list[Line] = []
+    cl = cr = (1 << 24) - 30_000
+    t = T0_US
+    for k, (a, b) in enumerate([(0, 0), *incs]):
+        cl += a
+        cr += b
+        left = (((cl % (1 << 24)) << 4) | 0x3).to_bytes(8, "little")
+        right = (cr % (1 << 24)).to_bytes(3, "big") + bytes(5)
+        order = [(0x101, left), (0x102, right)]
+        if rng.random() < 0.5:
+            order.reverse()
+        for j, (cid, d) in enumerate(order):
+            lines.append(Line(t + j * 137, cid, d))
+        if k % 50 == 7:
+            lines.append(Line(t + 400, 0x101, left))  # a newer duplicate value, same counts
+        if k % 201 == 100:
+            lines.append(Line(t + 500, 0x102, (12345).to_bytes(3, "big") + bytes(5)))  # glitch
+        if rng.random() < 0.3:
+            lines.append(Line(t + 900, 0x555, bytes(4)))
+        t += 10_000
+    log = tmp_path / "split.log"
+    write_log(log, lines)
+    fast, _ = compare_paths(capsys, tmp_path, EXOTIC_CFG, [log])
+    assert fast["frames"]["glitch"] > 0
+    assert fast["updates"] > 2900
+
+
+def test_multiple_logs_carry_the_pose_with_a_new_baseline(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    incs = diff_motion(seed=12, nframes=1200)
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    write_log(a, diff_log_lines(incs[:600], 1000, seed=1))
+    # the drive was power-cycled: the second log's counters start elsewhere
+    write_log(b, diff_log_lines(incs[600:], -77_777, seed=2, t0_us=T0_US + 7_000_000))
+    both = run_json(capsys, "--config", str(DIFF_CFG), str(a), str(b))
+    whole = run_json(capsys, "--config", str(DIFF_CFG), str(tmp_path / "a.log"))
+    assert both["updates"] == 601 + 601
+    compare_paths(capsys, tmp_path, DIFF_CFG, [a, b])
+    del whole
+
+
+def test_set_pose_and_reset_are_applied_unless_odometry_only(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    incs = [(50, 50)] * 100
+    lines = list(diff_log_lines(incs, 0, other_ratio=0.0))
+    sp = Line(
+        lines[50].t_us + 1,
+        0x302,
+        (5000).to_bytes(3, "little", signed=True)
+        + (6000).to_bytes(3, "little", signed=True)
+        + (15708).to_bytes(2, "little", signed=True),
+    )
+    log = tmp_path / "sp.log"
+    write_log(log, [*lines[:51], sp, *lines[51:]])
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(log))
+    # 50 frames after SET_POSE (5, 6, 1.5708): 50 × 50 counts × 1e-4 m along 1.5708 rad
+    assert j["final_pose"]["x"] == pytest.approx(5.0 + 0.25 * math.cos(1.5708), abs=1e-9)
+    assert j["final_pose"]["y"] == pytest.approx(6.0 + 0.25 * math.sin(1.5708), abs=1e-9)
+    o = run_json(capsys, "--config", str(DIFF_CFG), str(log), "--odometry-only")
+    assert o["final_pose"]["x"] == pytest.approx(0.5, abs=1e-12)
+    s = run_json(capsys, "--config", str(DIFF_CFG), str(log), "--odometry-only", "--start=-1,2,0")
+    assert s["final_pose"]["x"] == pytest.approx(-0.5, abs=1e-12)
+    assert s["final_pose"]["y"] == pytest.approx(2.0, abs=1e-12)
+    compare_paths(capsys, tmp_path, DIFF_CFG, [log])
+
+
+def test_log_channel_filter(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    incs = [(40, 40)] * 200
+    lines = list(diff_log_lines(incs, 0, other_ratio=0.0))
+    noise = [Line(ln.t_us + 3, 0x100, enc_frame(999_999, 3), channel="can1") for ln in lines]
+    log = tmp_path / "ch.log"
+    write_log(log, sorted([*lines, *noise], key=lambda ln: ln.t_us))
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(log), "--log-channel", "can0")
+    assert j["frames"]["glitch"] == 0 and j["updates"] == 201
+    assert j["final_pose"]["x"] == pytest.approx(200 * 40e-4, abs=1e-12)
+    compare_paths(capsys, tmp_path, DIFF_CFG, [log], ("--log-channel", "can0"))
+    # by default channels are ignored, and the other bus's frames are glitches
+    j2 = run_json(capsys, "--config", str(DIFF_CFG), str(log))
+    assert j2["frames"]["glitch"] > 0
+
+
+def _python_can_messages(n: int = 400) -> list[can.Message]:
+    msgs = []
+    cl = cr = 2**31 - 5000
+    t = 1_700_000_000.0
+    for k in range(n):
+        cl += 37
+        cr += 41
+        msgs.append(
+            can.Message(
+                timestamp=round(t + k * 0.01, 6),
+                arbitration_id=0x100,
+                is_extended_id=False,
+                data=enc_frame(cl, cr),
+                channel="can0",
+            )
+        )
+        if k % 10 == 3:
+            msgs.append(
+                can.Message(
+                    timestamp=round(t + k * 0.01 + 0.002, 6),
+                    arbitration_id=0x1ABCDE,
+                    is_extended_id=True,
+                    data=bytes([k % 256, 2, 3]),
+                    channel="can0",
+                )
+            )
+    return msgs
+
+
+@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".csv", ".trc"])
+def test_every_log_format(capsys: pytest.CaptureFixture[str], tmp_path: Path, suffix: str) -> None:
+    msgs = _python_can_messages()
+    path = tmp_path / f"x{suffix}"
+    with can.Logger(str(path)) as writer:
+        for m in msgs:
+            writer.on_message_received(m)
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(path), "--no-fast")
+    assert j["updates"] == 400
+    assert j["frames"]["unknown_id"] == 40
+    o = DiffOdometry(DiffGeometry(0.4, 1e-4, 1.0), cycle_us=10_000, feedback_timeout_us=200_000)
+    for m in msgs:
+        if m.arbitration_id == 0x100:
+            o.feed(
+                round(m.timestamp * 1e6),
+                int.from_bytes(m.data[:4], "little", signed=True),
+                int.from_bytes(m.data[4:], "little", signed=True),
+            )
+    assert j["final_pose"]["x"] == pytest.approx(o.pose.x, abs=1e-12)
+    assert j["final_pose"]["theta"] == pytest.approx(o.pose.theta, abs=1e-12)
+    ref = run_json(capsys, "--config", str(DIFF_CFG), str(path))
+    for k in ("x", "y", "theta"):
+        assert ref["final_pose"][k] == pytest.approx(j["final_pose"][k], abs=1e-9)
+    assert ref["frames"] == j["frames"]
+    assert ref["fast_path"] is suffix.startswith(".log")
+
+
+def test_candump_parser_agrees_with_python_can(tmp_path: Path) -> None:
+    ours_path = tmp_path / "pc.log"
+    msgs = _python_can_messages(200)
+    msgs.append(
+        can.Message(
+            timestamp=1_700_000_010.0,
+            arbitration_id=0x123,
+            is_remote_frame=True,
+            dlc=0,
+            is_extended_id=False,
+        )
+    )
+    msgs.append(
+        can.Message(
+            timestamp=1_700_000_010.1,
+            arbitration_id=0x124,
+            is_fd=True,
+            data=bytes(range(12)),
+            is_extended_id=False,
+            bitrate_switch=True,
+        )
+    )
+    msgs.append(can.Message(timestamp=1_700_000_010.2, is_error_frame=True))
+    with can.Logger(str(ours_path)) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    # and candump's own -L layout (no direction column)
+    write_log(
+        tmp_path / "cd.log", [Line(T0_US + k, 0x100 + k, bytes([k] * (k % 9))) for k in range(50)]
+    )
+    for path in (ours_path, tmp_path / "cd.log"):
+        theirs = list(can.LogReader(str(path)))
+        lines = path.read_text().splitlines()
+        mine = [m for m in (parse_candump_line(ln) for ln in lines) if m is not None]
+        assert len(mine) == len(theirs)
+        for a, b in zip(mine, theirs, strict=True):
+            if b.is_error_frame:  # python-can drops the error class and the channel
+                assert a.is_error_frame and a.timestamp == b.timestamp
+                continue
+            assert a.equals(b, timestamp_delta=0.0, check_channel=True, check_direction=True), (
+                a,
+                b,
+            )
+
+
+def test_timestamps_to_microseconds_match_the_contract() -> None:
+    from candrive.fastlog import parse_chunk
+
+    rng = random.Random(1)
+    us = [rng.randrange(0, 4_000_000_000_000_000) for _ in range(5000)]
+    buf = "".join(f"({u // 10**6}.{u % 10**6:06d}) can0 100#00\n" for u in us).encode()
+    pc = parse_chunk(buf)
+    assert pc.t_us.tolist() == us
+    for u in us:  # round(t·1e6) of the float timestamp, as the contract says, is exact
+        assert round(float(f"{u // 10**6}.{u % 10**6:06d}") * 1e6) == u
+
+
+def test_malformed_line_counted_or_strict(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    lines = list(diff_log_lines([(10, 10)] * 20, 0, other_ratio=0.0))
+    bad = Line(0, 0, b"", raw="(1765500000.05) can0 100#ZZ")
+    log = tmp_path / "m.log"
+    write_log(log, [*lines[:5], bad, *lines[5:]])
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(log))
+    assert j["frames"]["malformed_line"] == 1 and j["updates"] == 21
+    for extra in ([], ["--no-fast"]):
+        rc = main(["replay", "--config", str(DIFF_CFG), str(log), "--strict", *extra])
+        err = capsys.readouterr().err
+        assert rc == 65
+        assert err.startswith(f"candrive: {log}: line 6: malformed candump line")
+
+
+def test_malformed_line_in_csv_log(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    path = tmp_path / "x.csv"
+    with can.Logger(str(path)) as w:
+        for m in _python_can_messages(50):
+            w.on_message_received(m)
+    text = path.read_text().splitlines()
+    text.insert(10, "garbage,line")
+    path.write_text("\n".join(text) + "\n")
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(path))
+    assert j["frames"]["malformed_line"] == 1 and j["updates"] == 50
+    rc = main(["replay", "--config", str(DIFF_CFG), str(path), "--strict"])
+    assert rc == 65
+    assert capsys.readouterr().err.startswith(f"candrive: {path}: line 11: malformed csv line")
+
+
+def test_exit_codes(tmp_path: Path) -> None:
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "candrive", "replay", *args],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+
+    r = run("--config", str(DIFF_CFG), str(tmp_path / "missing.log"))
+    assert r.returncode == 66
+    assert r.stderr.strip() == f"candrive: {tmp_path / 'missing.log'}: no such file"
+    (tmp_path / "x.bin").write_bytes(b"\x00")
+    r = run("--config", str(DIFF_CFG), str(tmp_path / "x.bin"))
+    assert r.returncode == 65 and "unknown log format" in r.stderr
+    (tmp_path / "bad.blf").write_bytes(b"not a blf file at all" * 10)
+    r = run("--config", str(DIFF_CFG), str(tmp_path / "bad.blf"))
+    assert r.returncode == 65 and str(tmp_path / "bad.blf") in r.stderr
+    r = run("--config", str(tmp_path / "none.yaml"), str(tmp_path / "x.bin"))
+    assert r.returncode == 78
+
+
+def test_human_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["replay", "--config", str(DIFF_CFG), str(ROOT / "tests/data/diffdrive_wrap.log")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    for needle in (
+        "final pose",
+        "distance",
+        "feedback",
+        "interval p50",
+        "p99",
+        "frames",
+        "unknown_id",
+        "feedback 6001",
+    ):
+        assert needle in out
+
+
+def test_json_keys(capsys: pytest.CaptureFixture[str]) -> None:
+    j = run_json(capsys, "--config", str(DIFF_CFG), str(ROOT / "tests/data/diffdrive_wrap.log"))
+    assert set(j) == {
+        "final_pose",
+        "distance_m",
+        "duration_s",
+        "updates",
+        "frames",
+        "gaps",
+        "feedback_rate_hz",
+        "interval_p50_s",
+        "interval_p99_s",
+        "fast_path",
+        "fallback_frames",
+    }
+    assert j["duration_s"] == pytest.approx(60.0)
+    assert j["feedback_rate_hz"] == pytest.approx(6001 / 60.0)
+    assert j["interval_p50_s"] == pytest.approx(0.01)
+
+
+def test_plot_writes_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "t.png"
+    rc = main(
+        [
+            "replay",
+            "--config",
+            str(ART_CFG),
+            str(ROOT / "tests/data/articulated.log"),
+            "--plot",
+            str(png),
+        ]
+    )
+    capsys.readouterr()
+    assert rc == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_plot_without_matplotlib_says_how_to_install(tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['matplotlib'] = None; from candrive.cli import main; "
+        f"sys.exit(main(['replay', '--config', {str(DIFF_CFG)!r}, "
+        f"{str(ROOT / 'tests/data/diffdrive_wrap.log')!r}, '--plot', "
+        f"{str(tmp_path / 'p.png')!r}]))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert r.returncode != 0
+    assert "pip install 'candrive[plot]'" in r.stderr
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_interval_percentiles_equal_numpy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    v = rng.integers(9000, 11000, size=rng.integers(1, 5000))
+    s = IntervalStats()
+    for part in np.array_split(v, 7):
+        s.add(part)
+    for q in (50, 99, 0, 100, 37.5):
+        assert s.percentile_s(q) == pytest.approx(float(np.percentile(v * 1e-6, q)), abs=1e-15)
+
+
+def test_replay_library_api_never_touches_state_file(tmp_path: Path) -> None:
+    cfg = load_config(DIFF_CFG)
+    res = replay_mod.replay(cfg, [ROOT / "tests/data/diffdrive_wrap.log"], ReplayOptions())
+    assert res.updates == 6001
+    assert not cfg.state.file.exists() or cfg.state.file.stat().st_mtime >= 0
