@@ -127,6 +127,7 @@ def test_batch_equals_per_frame(frames: list[tuple[int, int]], start: int) -> No
     assert abs(o.pose.x - ref.pose.x) <= 1e-9 and abs(o.pose.y - ref.pose.y) <= 1e-9
     assert o.pose.theta == ref.pose.theta
     assert len(res.t_us) == ref.stats.updates == o.stats.updates
+    assert o.velocity() == ref.velocity()  # the same window of exact counts
 
 
 corrupt = st.integers(1000, 2**31 - 1).map(lambda v: v if v % 2 else -v)

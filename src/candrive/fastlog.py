@@ -10,6 +10,7 @@ by index, for the per-line parser of :mod:`candrive.logs` to handle; nothing is 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +27,23 @@ for _i, _c in enumerate(b"ABCDEF"):
 _DIGIT = np.full(256, -1, np.int16)
 for _i, _c in enumerate(b"0123456789"):
     _DIGIT[_c] = _i
+
+# Two characters at once: the uint16 (native order) of a character pair → its value.
+_pair = np.arange(65536, dtype=np.uint32)
+if np.little_endian:
+    _c0, _c1 = _pair & 0xFF, _pair >> 8
+else:  # pragma: no cover - big-endian hosts
+    _c0, _c1 = _pair >> 8, _pair & 0xFF
+_h0, _h1 = _HEXVAL[_c0], _HEXVAL[_c1]
+HEX2 = np.where((_h0 >= 0) & (_h1 >= 0), _h0 * 16 + _h1, -1).astype(np.int16)
+_d0, _d1 = _DIGIT[_c0], _DIGIT[_c1]
+DEC2 = np.where((_d0 >= 0) & (_d1 >= 0), _d0 * 10 + _d1, -1).astype(np.int16)
+del _pair, _c0, _c1, _h0, _h1, _d0, _d1
+
+# ASCII whitespace other than space and newline: str.split() splits on it, so a line that
+# holds one is left to the per-line parser.
+_ODD_WS = np.zeros(256, bool)
+_ODD_WS[[9, 11, 12, 13, 28, 29, 30, 31]] = True
 
 CAN_ERR_FLAG = 0x20000000
 NL, SP, HASH, LPAR, RPAR, DOT, CR = (ord(c) for c in "\n #().\r")
@@ -101,14 +119,62 @@ def _dec_cols(m: U8) -> tuple[I64, BoolA]:
     return (np.where(v < 0, 0, v) @ w), ok
 
 
-def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
-    """Parse every line of ``buf`` (ending with a newline) that fits the candump layout.
+def contract_us(exact_us: I64) -> tuple[I64, BoolA]:
+    """The contract's ``round(t * 1e6)`` of the float timestamp python-can would parse.
 
-    Lines are grouped by shape (the offsets of their separators); within a shape every
-    field sits at fixed columns, so each field of the whole group is decoded with one
-    lookup and one small matrix product.
+    ``exact_us / 1e6`` in float64 is the correctly rounded double of the decimal string,
+    exactly what ``float()`` gives, as long as ``exact_us`` itself is exact (< 2**53);
+    beyond that (the year 2255) lines go to the per-line parser.
     """
-    a, starts, ends = split_lines(buf)
+    ok = exact_us < (1 << 53)
+    t = exact_us.astype(np.float64) / 1e6
+    return np.rint(t * 1e6).astype(np.int64), np.asarray(ok, dtype=bool)
+
+
+def _pairs(m: U8, table: npt.NDArray[np.int16]) -> npt.NDArray[np.int16]:
+    """Look up consecutive character pairs of each row (an even number of columns)."""
+    return table[np.ascontiguousarray(m).view(np.uint16)]
+
+
+def _digits_value(m: U8) -> tuple[I64, BoolA]:
+    """Decimal digits in the columns of ``m`` → (value, valid) per row, two at a time."""
+    k = m.shape[1]
+    lead = None
+    if k % 2:
+        lead = _DIGIT[m[:, 0]].astype(np.int64)
+        m = m[:, 1:]
+        k -= 1
+    v = _pairs(m, DEC2)
+    ok = np.asarray(v.min(axis=1) >= 0, dtype=bool) if k else np.ones(m.shape[0], bool)
+    w = 100.0 ** np.arange(k // 2 - 1, -1, -1)
+    val = (v.astype(np.float64) @ w).astype(np.int64) if k else np.zeros(m.shape[0], np.int64)
+    if lead is not None:
+        ok &= lead >= 0
+        val = val + lead * (10**k)
+    return val, ok
+
+
+def _hex_value(m: U8) -> tuple[I64, BoolA]:
+    """Hex digits in the columns of ``m`` → (value, valid) per row, two at a time."""
+    k = m.shape[1]
+    lead = None
+    if k % 2:
+        lead = _HEXVAL[m[:, 0]].astype(np.int64)
+        m = m[:, 1:]
+        k -= 1
+    v = _pairs(m, HEX2)
+    ok = np.asarray(v.min(axis=1) >= 0, dtype=bool) if k else np.ones(m.shape[0], bool)
+    w = 256.0 ** np.arange(k // 2 - 1, -1, -1)
+    val = (v.astype(np.float64) @ w).astype(np.int64) if k else np.zeros(m.shape[0], np.int64)
+    if lead is not None:
+        ok &= lead >= 0
+        val = val + lead * (16**k)
+    return val, ok
+
+
+def _parse_general(a: U8, starts: I64, ends: I64, channel: bytes | None) -> ParsedChunk:
+    """Parse lines of any candump shape: group them by the offsets of their separators;
+    within a shape every field sits at fixed columns."""
     n = starts.shape[0]
     lengths = ends - starts
     sp_count, sp = _per_line_positions(a, starts, ends, SP, 3)
@@ -154,11 +220,11 @@ def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
             usec, ok2 = _dec_cols(rows[:, o1 - 7 : o1 - 1])
             good &= ok1 & ok2 & (o1 - 9 <= 12)
             fe = o3 if o3 else L
-            if o3:
+            if o3 and o3 + 2 != L:
+                good[:] = False
+            elif o3:
                 rt = rows[:, o3 + 1]
-                good &= (o3 + 2 == L) & (
-                    (rt == ord("R")) | (rt == ord("T")) | (rt == ord("r")) | (rt == ord("t"))
-                )
+                good &= (rt == ord("R")) | (rt == ord("T")) | (rt == ord("r")) | (rt == ord("t"))
             idlen = oh - o2 - 1
             ids, ok3 = _hex_cols(rows[:, o2 + 1 : oh])
             good &= ok3 & ((idlen == 8) | ((idlen == 3) & (ids <= 0x7FF)))
@@ -209,7 +275,8 @@ def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
                     channel_ok[lines] = (rows[:, o1 + 1 : o2] == want).all(axis=1)
                 else:
                     channel_ok[lines] = False
-            t_us[lines] = secs * 1_000_000 + usec
+            t_us[lines], ok_t = contract_us(secs * 1_000_000 + usec)
+            good &= ok_t
             can_id[lines] = ids
             extended[lines] = idlen == 8
             fd[lines] = bool(g_fd)
@@ -234,4 +301,300 @@ def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
         nlines=n,
         starts=starts,
         ends=ends,
+    )
+
+
+_MAX_LAYOUTS = 8
+
+
+def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
+    """Parse every line of ``buf`` (ending with a newline) that fits the candump layout.
+
+    Most lines of a log share one prefix layout: ``(`` seconds ``.`` 6 digits ``)``, a
+    space, the channel, a space.  The parser learns that layout from one line, verifies
+    it for all lines with single-byte gathers, and decodes the verified lines from a
+    fixed-width window copied out per line.  Up to eight layouts (several channels) are
+    learnt; whatever is left goes through :func:`_parse_general`.
+    """
+    a, starts, ends = split_lines(buf)
+    n = starts.shape[0]
+    parts: list[tuple[I64, ParsedChunk]] = []
+    usable = ends > starts
+    odd = np.flatnonzero(_ODD_WS[a])
+    if odd.shape[0]:
+        line = np.searchsorted(starts, odd, side="right") - 1
+        inside = odd < ends[line]
+        usable[line[inside]] = False
+    odd_lines = np.flatnonzero(~usable & (ends > starts))
+    todo = np.flatnonzero(usable)
+    last = a.shape[0] - 1
+    for _ in range(_MAX_LAYOUTS):
+        if todo.shape[0] == 0:
+            break
+        first = todo[0]
+        line = bytes(a[starts[first] : ends[first]])
+        o1 = line.find(b" ")
+        o2 = line.find(b" ", o1 + 1)
+        if o1 < 10 or o2 <= o1 + 1 or line[:1] != b"(" or line[o1 - 1 : o1] != b")":
+            break
+        st = starts[todo]
+        ln = ends[todo] - st
+        ok = ln > o2 + 4
+        ok &= a[np.minimum(st + o1, last)] == SP
+        ok &= a[np.minimum(st + o2, last)] == SP
+        ok &= a[st] == LPAR
+        ok &= a[np.minimum(st + o1 - 1, last)] == RPAR
+        ok &= a[np.minimum(st + o1 - 8, last)] == DOT
+        for j in range(o1 + 1, o2):  # the channel name holds no space
+            ok &= a[np.minimum(st + j, last)] != SP
+        sel = todo[ok]
+        if sel.shape[0] == 0:
+            break
+        parts.append((sel, _parse_layout(a, starts[sel], ends[sel], o1, o2, channel)))
+        todo = todo[~ok]
+    if todo.shape[0]:
+        parts.append((todo, _parse_general(a, starts[todo], ends[todo], channel)))
+    res = _merge(parts, n, starts, ends)
+    if odd_lines.shape[0]:
+        res.slow_lines = np.union1d(res.slow_lines, odd_lines)
+    return res
+
+
+def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64) -> ParsedChunk:
+    """Combine parsed subsets (their indices are relative to each subset) in line order."""
+    if not parts:
+        e = np.empty(0, np.int64)
+        b = np.empty(0, bool)
+        return ParsedChunk(e, e, e, b, b, b, e, np.empty((0, 8), np.uint8), b, e, n, starts, ends)
+    line_index = np.concatenate([sub[pc.line_index] for sub, pc in parts])
+    order = np.argsort(line_index, kind="stable") if len(parts) > 1 else None
+
+    def cat(name: str) -> Any:
+        arr = np.concatenate([getattr(pc, name) for _, pc in parts])
+        return arr if order is None else arr[order]
+
+    slow = np.concatenate([sub[pc.slow_lines] for sub, pc in parts])
+    slow.sort()
+    return ParsedChunk(
+        line_index=line_index if order is None else line_index[order],
+        t_us=cat("t_us"),
+        can_id=cat("can_id"),
+        extended=cat("extended"),
+        remote=cat("remote"),
+        fd=cat("fd"),
+        dlc=cat("dlc"),
+        data=cat("data"),
+        channel_ok=cat("channel_ok"),
+        slow_lines=slow,
+        nlines=n,
+        starts=starts,
+        ends=ends,
+    )
+
+
+_K = 0x0101010101010101
+
+
+def _u(v: int) -> np.uint64:
+    return np.uint64(v & 0xFFFFFFFFFFFFFFFF)
+
+
+def _load8(padded: U8) -> npt.NDArray[np.uint64]:
+    """A zero-copy view: element i is the 8 bytes starting at byte i, little-endian."""
+    return np.ndarray(
+        shape=(padded.shape[0] - 7,), dtype="<u8", buffer=padded, offset=0, strides=(1,)
+    )
+
+
+def _swar_digits(v: npt.NDArray[np.uint64], k: int) -> tuple[I64, BoolA]:
+    """The last ``k`` (≤ 8) characters of each 8-byte load as a decimal number.
+
+    SWAR: all eight digits are checked and combined with three multiplies (the
+    simdjson method); the leading 8 − k bytes are replaced by '0' first.
+    """
+    if k < 8:
+        low = _u((1 << (8 * (8 - k))) - 1)
+        v = (v & ~low) | (_u(0x3030303030303030) & low)
+    ok = (
+        (v & _u(0xF0F0F0F0F0F0F0F0))
+        | (((v + _u(0x0606060606060606)) & _u(0xF0F0F0F0F0F0F0F0)) >> _u(4))
+    ) == _u(0x3333333333333333)
+    v = v - _u(0x3030303030303030)
+    v = v * _u(10) + (v >> _u(8))
+    v = (
+        ((v & _u(0x000000FF000000FF)) * _u(100 + (1000000 << 32)))
+        + (((v >> _u(16)) & _u(0x000000FF000000FF)) * _u(1 + (10000 << 32)))
+    ) >> _u(32)
+    return (v & _u(0xFFFFFFFF)).astype(np.int64), np.asarray(ok, dtype=bool)
+
+
+def _between(x: npt.NDArray[np.uint64], m: int, n: int) -> npt.NDArray[np.uint64]:
+    """Per byte (all < 0x80): the high bit set where m < byte < n (Bit Twiddling Hacks)."""
+    t = x & _u(_K * 127)
+    return ((_u(_K * (127 + n)) - t) & ~x & (t + _u(_K * (127 - m)))) & _u(_K * 128)
+
+
+def _swar_hex(v: npt.NDArray[np.uint64], k: int) -> tuple[npt.NDArray[np.uint64], BoolA]:
+    """The first ``k`` (≤ 8, even) characters of each load as ``k/2`` bytes, LE packed.
+
+    Characters past ``k`` are replaced by '0'.  Returns (bytes as uint64, valid).
+    """
+    if k < 8:
+        keep = _u((1 << (8 * k)) - 1)
+        v = (v & keep) | (_u(0x3030303030303030) & ~keep)
+    ascii7 = (v & _u(_K * 128)) == _u(0)
+    d = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
+    ok = ascii7 & (d == _u(_K * 128))
+    nib = (v & _u(_K * 0x0F)) + ((v >> _u(6)) & _u(_K)) * _u(9)
+    b = ((nib << _u(4)) | (nib >> _u(8))) & _u(0x00FF00FF00FF00FF)
+    b = (b | (b >> _u(8))) & _u(0x0000FFFF0000FFFF)
+    b = (b | (b >> _u(16))) & _u(0xFFFFFFFF)
+    return b, np.asarray(ok, dtype=bool)
+
+
+def _swar_hex_id(v: npt.NDArray[np.uint64], k: int) -> tuple[I64, BoolA]:
+    """The last ``k`` (3 or 8) characters of each load as a hex number."""
+    if k < 8:
+        low = _u((1 << (8 * (8 - k))) - 1)
+        v = (v & ~low) | (_u(0x3030303030303030) & low)
+    ascii7 = (v & _u(_K * 128)) == _u(0)
+    d = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
+    ok = ascii7 & (d == _u(_K * 128))
+    nib = (v & _u(_K * 0x0F)) + ((v >> _u(6)) & _u(_K)) * _u(9)
+    val = np.zeros(v.shape[0], np.uint64)
+    for i in range(8 - k, 8):
+        val = (val << _u(4)) | ((nib >> _u(8 * i)) & _u(0xF))
+    return val.astype(np.int64), np.asarray(ok, dtype=bool)
+
+
+def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: bytes | None) -> ParsedChunk:
+    """Decode lines whose prefix layout (o1, o2) is verified; see :func:`parse_chunk`.
+
+    Each field is read as 8-byte words at its offset in every line (one unaligned gather
+    per word) and converted with SWAR arithmetic, so the work is a few vector operations
+    per field, independent of the line length.  Lines are grouped by frame shape
+    (standard or extended ID, payload length) so that offsets are fixed within a group.
+    """
+    m = st.shape[0]
+    # 8 bytes of front padding let a field's last-8-bytes load start before the buffer
+    padded = np.concatenate((np.zeros(8, np.uint8), a, np.zeros(32, np.uint8)))
+    w8 = _load8(padded)
+    last = padded.shape[0] - 1
+    st0 = st
+    st = st + 8
+    en = en + 8
+    # timestamp: (o1 − 9) digits of seconds, '.', 6 digits of µs → exact integer µs
+    nsec = o1 - 9
+    good = np.full(m, 1 <= nsec <= 16)
+    dot = st + o1 - 8
+    if nsec > 8:
+        hi, ok_h = _swar_digits(w8[dot - 16], nsec - 8)
+        lo, ok_l = _swar_digits(w8[dot - 8], 8)
+        secs = hi * 100_000_000 + lo
+        good &= ok_h & ok_l
+    else:
+        secs, ok_s = _swar_digits(w8[dot - 8], max(nsec, 1))
+        good &= ok_s
+    usec, ok_u = _swar_digits(w8[st + o1 - 9], 6)
+    t_us, ok_t = contract_us(secs * 1_000_000 + usec)
+    good &= ok_u & ok_t
+    # frame shape
+    std = padded[st + o2 + 4] == HASH
+    ext = (padded[st + o2 + 9] == HASH) & ~std
+    good &= std | ext
+    lastc = padded[np.maximum(en - 1, 0)]
+    dirsuf = (padded[np.maximum(en - 2, 0)] == SP) & (
+        (lastc == ord("R")) | (lastc == ord("T")) | (lastc == ord("r")) | (lastc == ord("t"))
+    )
+    fe = np.where(dirsuf, en - 2, en)
+    p = st + np.where(ext, o2 + 10, o2 + 5)  # absolute offset of the first payload char
+    dl = fe - p
+    good &= (dl >= 0) & (dl <= 130)
+    can_id = np.zeros(m, np.int64)
+    remote = np.zeros(m, bool)
+    fd = np.zeros(m, bool)
+    dlc = np.zeros(m, np.int64)
+    payload = np.zeros(m, np.uint64)
+    key = np.where(good, ext * 1024 + np.clip(dl, 0, 1000), -1)
+    present = np.flatnonzero(np.bincount(key + 1)) - 1
+    for k in present.tolist():
+        if k < 0:
+            continue
+        whole = bool(key[0] == k) and bool((key == k).all())
+        r = np.arange(m) if whole else np.flatnonzero(key == k)
+        is_ext = k >= 1024
+        d = k % 1024
+        sr = st[r]
+        pr = p[r]
+        if is_ext:
+            ids, ok = _swar_hex_id(w8[sr + o2 + 1], 8)
+        else:
+            ids, ok = _swar_hex_id(w8[sr + o2 + 4 - 8], 3)
+            ok &= ids <= 0x7FF
+        c0 = padded[pr] if d else np.zeros(r.shape[0], np.uint8)
+        is_fd = (c0 == HASH) if d else np.zeros(r.shape[0], bool)
+        is_r = (((c0 == ord("R")) | (c0 == ord("r"))) & ~is_fd) if d else np.zeros(r.shape[0], bool)
+        g_dlc = np.zeros(r.shape[0], np.int64)
+        if is_fd.any():  # CAN FD "##<flag><hex…>": validated only, classified fd_unexpected
+            fdd = d - 2
+            if fdd < 0 or fdd % 2 or fdd > 128:
+                ok &= ~is_fd
+            else:
+                cols = pr[:, None] + 1 + np.arange(fdd + 1)
+                okf = (_HEXVAL[padded[np.minimum(cols, last)]] >= 0).all(axis=1)
+                ok &= ~is_fd | okf
+                g_dlc = np.where(is_fd, fdd // 2, g_dlc)
+        if is_r.any():  # remote: "R" or "R<digit 0..8>"
+            if d == 1:
+                rd = np.zeros(r.shape[0], np.int64)
+            elif d == 2:
+                rd = padded[pr + 1].astype(np.int64) - 48
+                ok &= ~is_r | ((rd >= 0) & (rd <= 8))
+            else:
+                rd = np.zeros(r.shape[0], np.int64)
+                ok &= ~is_r
+            g_dlc = np.where(is_r, rd, g_dlc)
+        plain = ~is_fd & ~is_r
+        if plain.any():
+            if d % 2 or d > 16:
+                ok &= ~plain
+            elif d:
+                lo_b, ok1 = _swar_hex(w8[pr], min(d, 8))
+                pay = lo_b
+                okd = ok1
+                if d > 8:
+                    hi_b, ok2 = _swar_hex(w8[pr + 8], d - 8)
+                    pay = lo_b | (hi_b << _u(32))
+                    okd = okd & ok2
+                ok &= ~plain | okd
+                payload[r] = np.where(plain, pay, _u(0))
+            g_dlc = np.where(plain, d // 2, g_dlc)
+        can_id[r] = ids
+        remote[r] = is_r
+        fd[r] = is_fd
+        dlc[r] = g_dlc
+        good[r] &= ok
+    if channel is None:
+        channel_ok = np.ones(m, bool)
+    elif o2 - o1 - 1 == len(channel):
+        cols = st[:, None] + o1 + 1 + np.arange(len(channel))
+        channel_ok = (padded[cols] == np.frombuffer(channel, np.uint8)).all(axis=1)
+    else:
+        channel_ok = np.zeros(m, bool)
+    idx = np.flatnonzero(good)
+    data = payload[idx].astype("<u8").view(np.uint8).reshape(-1, 8)
+    return ParsedChunk(
+        line_index=idx,
+        t_us=t_us[idx],
+        can_id=can_id[idx],
+        extended=ext[idx],
+        remote=remote[idx],
+        fd=fd[idx],
+        dlc=dlc[idx],
+        data=data,
+        channel_ok=channel_ok[idx],
+        slow_lines=np.flatnonzero(~good),
+        nlines=m,
+        starts=st0,
+        ends=en - 8,
     )

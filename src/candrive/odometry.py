@@ -148,37 +148,38 @@ class _Side:
 
 
 class VelocityEstimator:
-    """Linear and angular velocity from counts over a window of frame timestamps.
+    """Rates of two cumulative quantities over a window of frame timestamps.
 
     Differencing single frames turns timestamp jitter into velocity spikes; the window
     spans the newest sample and the newest sample at least ``window_us`` older than it.
+    The differential odometry feeds it exact integer count sums.
     """
 
     __slots__ = ("_samples", "window_us")
 
     def __init__(self, window_us: int) -> None:
         self.window_us = window_us
-        self._samples: deque[tuple[int, float, float]] = deque()
+        self._samples: deque[tuple[int, int | float, int | float]] = deque()
 
     def clear(self) -> None:
         self._samples.clear()
 
-    def push(self, t_us: int, distance_m: float, heading_rad: float) -> None:
-        """Add a sample of cumulative signed distance and unwrapped heading."""
+    def push(self, t_us: int, a: int | float, b: int | float) -> None:
         s = self._samples
-        s.append((t_us, distance_m, heading_rad))
-        while len(s) > 2 and t_us - s[1][0] >= self.window_us:
-            s.popleft()
+        s.append((t_us, a, b))
+        if len(s) > 2 and t_us - s[1][0] >= self.window_us:
+            while len(s) > 2 and t_us - s[1][0] >= self.window_us:
+                s.popleft()
 
-    def velocity(self) -> tuple[float, float]:
-        """(v m/s, ω rad/s) over the window; (0, 0) with fewer than two samples."""
+    def rates(self) -> tuple[float, float]:
+        """(Δa/Δt, Δb/Δt) per second over the window; (0, 0) with fewer than two samples."""
         s = self._samples
         if len(s) < 2:
             return 0.0, 0.0
-        t0, d0, h0 = s[0]
-        t1, d1, h1 = s[-1]
+        t0, a0, b0 = s[0]
+        t1, a1, b1 = s[-1]
         dt = (t1 - t0) * 1e-6
-        return (d1 - d0) / dt, (h1 - h0) / dt
+        return (a1 - a0) / dt, (b1 - b0) / dt
 
 
 class DiffOdometry:
@@ -220,8 +221,9 @@ class DiffOdometry:
         self._x = NeumaierSum(start.x)
         self._y = NeumaierSum(start.y)
         self._dist = NeumaierSum()
-        self._signed_dist = NeumaierSum()
         self._last_update_t: int | None = None
+        self._lim_dt = -1
+        self._lim = 0
         # one-message gate state
         self._base: tuple[int, int, int] | None = None  # (t_us, raw_l, raw_r)
         self._cand: tuple[int, int, int] | None = None
@@ -259,7 +261,9 @@ class DiffOdometry:
         return self._n_l, self._n_r
 
     def velocity(self) -> tuple[float, float]:
-        return self.velocity_estimator.velocity()
+        """(v m/s, ω rad/s) of the axle midpoint over the velocity window (exact counts)."""
+        sum_rate, diff_rate = self.velocity_estimator.rates()
+        return sum_rate * self._step * 0.5, diff_rate * self._step / self._l
 
     def last_raw(self) -> tuple[int, int] | None:
         """The raw counter values of the last update (for the pose file)."""
@@ -274,7 +278,6 @@ class DiffOdometry:
         self._y.reset(pose.y)
         self._theta0 = pose.theta
         self._d_origin = self._n_r - self._n_l
-        self.velocity_estimator.clear()
 
     def new_baseline(self) -> None:
         """Forget the counter baseline (a new log file): nothing is integrated across it."""
@@ -288,12 +291,12 @@ class DiffOdometry:
     # ------------------------------------------------------------------ integration
     def _emit(self, t_us: int, n_l: int, n_r: int) -> None:
         """Integrate increments (n_l, n_r) as one update at ``t_us`` (eqs. 12–15)."""
-        step, l = self._step, self._l
-        d_prev = self._n_r - self._n_l - self._d_origin
-        self._n_l += n_l
-        self._n_r += n_r
-        d_new = d_prev + (n_r - n_l)
+        nl_tot = self._n_l + n_l
+        nr_tot = self._n_r + n_r
         if n_l or n_r:
+            step, l = self._step, self._l
+            d_prev = self._n_r - self._n_l - self._d_origin
+            d_new = d_prev + (n_r - n_l)
             d = (n_l + n_r) * step * 0.5
             mid = self._theta0 + (d_prev + d_new) * step / l * 0.5
             half = (n_r - n_l) * step / l * 0.5
@@ -301,7 +304,8 @@ class DiffOdometry:
             self._x.add(dx)
             self._y.add(dy)
             self._dist.add(abs(d))
-            self._signed_dist.add(d)
+        self._n_l = nl_tot
+        self._n_r = nr_tot
         st = self.stats
         last = self._last_update_t
         if last is not None and t_us - last > self.feedback_timeout_us:
@@ -309,10 +313,13 @@ class DiffOdometry:
             self.velocity_estimator.clear()
         self._last_update_t = t_us
         st.updates += 1
-        self.velocity_estimator.push(t_us, self._signed_dist.value, self.theta_unwrapped)
+        self.velocity_estimator.push(t_us, nl_tot + nr_tot, nr_tot - nl_tot)
 
     def _limit(self, dt_us: int) -> int:
-        return glitch_limit(self._vmax, dt_us, self.cycle_us, self._step)
+        if dt_us != self._lim_dt:  # intervals repeat: keep the last one's limit
+            self._lim_dt = dt_us
+            self._lim = glitch_limit(self._vmax, dt_us, self.cycle_us, self._step)
+        return self._lim
 
     # ------------------------------------------------------------------ one message
     def _gate(self, t_us: int, raw_l: int, raw_r: int) -> tuple[Outcome, int, int]:
@@ -422,7 +429,6 @@ class DiffOdometry:
         x = compensated_cumsum(self._x, dx)
         y = compensated_cumsum(self._y, dy)
         self._dist.add(float(np.sum(np.abs(d))))
-        sd = compensated_cumsum(self._signed_dist, d)
         self._n_l += int(n_l.sum())
         self._n_r += int(n_r.sum())
         theta = wrap_angle_batch(self._theta0 + d_new.astype(np.float64) * step / l)
@@ -438,9 +444,12 @@ class DiffOdometry:
         if np.any(gaps):
             ve.clear()
         tail = max(0, m - 64)
-        h = self._theta0 + d_new[tail:].astype(np.float64) * step / l
-        for tt, dd, hh in zip(t_us[tail:].tolist(), sd[tail:].tolist(), h.tolist(), strict=True):
-            ve.push(tt, dd, hh)
+        n0_l = self._n_l - int(n_l.sum())
+        n0_r = self._n_r - int(n_r.sum())
+        cl = np.cumsum(n_l[tail:]) + (n0_l + int(n_l[:tail].sum()))
+        cr = np.cumsum(n_r[tail:]) + (n0_r + int(n_r[:tail].sum()))
+        for tt, a, b in zip(t_us[tail:].tolist(), cl.tolist(), cr.tolist(), strict=True):
+            ve.push(tt, a + b, b - a)
         return BatchResult(t_us.copy(), x, y, theta, np.zeros(0, np.int8))
 
     def feed_batch(

@@ -41,7 +41,7 @@ from candrive.kinematics import Pose, wrap_angle
 from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
 from candrive.odometry import OUT_GLITCH, OUT_NONMONO, ArticulatedOdometry, DiffOdometry, Outcome
 
-CHUNK_BYTES = 16 << 20
+CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
 PLOT_POINTS = 20_000
 HALF_PI = 0.5 * math.pi
 
@@ -59,7 +59,15 @@ class IntervalStats:
     def add(self, intervals_us: npt.NDArray[np.int64]) -> None:
         if intervals_us.shape[0] == 0:
             return
-        vals, cnt = np.unique(intervals_us, return_counts=True)
+        lo = int(intervals_us.min())
+        span = int(intervals_us.max()) - lo
+        if span < 1 << 16:
+            cnt_all = np.bincount(intervals_us - lo)
+            vals = np.flatnonzero(cnt_all)
+            cnt = cnt_all[vals]
+            vals = vals + lo
+        else:
+            vals, cnt = np.unique(intervals_us, return_counts=True)
         c = self._counts
         for v, k in zip(vals.tolist(), cnt.tolist(), strict=True):
             c[v] = c.get(v, 0) + k
@@ -125,8 +133,9 @@ class ReplayResult:
 class RowSink:
     """Receives odometry updates in order: CSV rows, interval statistics, plot samples."""
 
-    def __init__(self, csv: IO[str] | None) -> None:
+    def __init__(self, csv: IO[str] | None, plot: bool = True) -> None:
         self.csv = csv
+        self.want_plot = plot
         if csv is not None:
             csv.write("timestamp,x,y,theta\n")
         self.intervals = IntervalStats()
@@ -178,6 +187,9 @@ class RowSink:
                     for a, b, c, d in zip(ts, x.tolist(), y.tolist(), theta.tolist(), strict=True)
                 )
             )
+        if not self.want_plot:
+            self.count += n
+            return
         # plot samples: every stride-th row, the stride doubling to bound memory
         start = (-self.count) % self.plot_stride
         sel = slice(start, None, self.plot_stride)
@@ -210,6 +222,9 @@ class Replayer:
         self.fallback_frames = 0
         self.all_fast = True
         self.malformed: list[tuple[str, int, str]] = []
+        self._lut: npt.NDArray[np.int8] | None = None
+        self._lens: npt.NDArray[np.int64] | None = None
+        self._fb: npt.NDArray[np.bool_] | None = None
 
     # --------------------------------------------------------------- events
     def _apply_input(self, payload: Any) -> None:
@@ -235,6 +250,32 @@ class Replayer:
             self.sink.row(t, odo.pose)
         elif cls is FrameClass.COMMAND_INPUT:
             self._apply_input(payload)
+
+    def _id_lut(self) -> npt.NDArray[np.int8]:
+        """Per 11-bit ID: 0 not ours, 1 one of our outputs, 2 one of our inputs."""
+        if self._lut is None:
+            lut = np.zeros(2048, np.int8)
+            lut[list(self.codec.output_ids)] = 1
+            lut[list(self.codec.input_ids)] = 2
+            lens = np.zeros(2048, np.int64)
+            for fid in self.codec.input_ids:
+                lens[fid] = self.codec.db.get_message_by_frame_id(fid).length
+            fb = np.zeros(2048, bool)
+            fb[list(self.codec.feedback_ids)] = True
+            self._lut = lut
+            self._lens = lens
+            self._fb = fb
+        return self._lut
+
+    def _len_lut(self) -> npt.NDArray[np.int64]:
+        self._id_lut()
+        assert self._lens is not None
+        return self._lens
+
+    def _fb_lut(self) -> npt.NDArray[np.bool_]:
+        self._id_lut()
+        assert self._fb is not None
+        return self._fb
 
     def _malformed(self, path: Path, lineno: int, reason: str) -> None:
         self.ingest.frames.add(FrameClass.MALFORMED_LINE)
@@ -317,21 +358,23 @@ class Replayer:
         assign(rem, FrameClass.REMOTE)
         assign(fd, FrameClass.FD_UNEXPECTED)
         idm = cid & 0x1FFFFFFF
-        ours = np.isin(idm, np.fromiter(codec.our_ids, np.int64))
-        assign(ext & ours, FrameClass.EXTENDED_COLLISION)
+        lut = self._id_lut()
+        std_kind = lut[np.where(ext, 0, idm & 0x7FF)]  # 0 unknown, 1 output, 2 input
+        ours = np.isin(idm[ext], np.fromiter(codec.our_ids, np.int64)) if ext.any() else None
+        if ours is not None:
+            e = np.zeros(m, bool)
+            e[np.flatnonzero(ext)[ours]] = True
+            assign(e, FrameClass.EXTENDED_COLLISION)
         assign(ext, FrameClass.UNKNOWN_ID)
-        inputs = np.isin(idm, np.fromiter(codec.input_ids, np.int64))
-        outputs = np.isin(idm, np.fromiter(codec.output_ids, np.int64))
-        assign(~inputs & outputs, FrameClass.OWN_OUTPUT)
+        inputs = std_kind == 2
+        assign(std_kind == 1, FrameClass.OWN_OUTPUT)
         assign(~inputs, FrameClass.UNKNOWN_ID)
         assign(dlc == 0, FrameClass.EMPTY)
-        need_len = np.zeros(m, np.int64)
-        for fid in codec.input_ids:
-            need_len[idm == fid] = codec.db.get_message_by_frame_id(fid).length
+        need_len = self._len_lut()[np.where(ext, 0, idm & 0x7FF)]
         assign(dlc < need_len, FrameClass.WRONG_DLC)
         undecided = cls < 0
         fb_ids = sorted(codec.feedback_ids)
-        is_fb = undecided & np.isin(idm, np.array(fb_ids, np.int64))
+        is_fb = undecided & self._fb_lut()[np.where(ext, 0, idm & 0x7FF)]
         # command inputs (and slow lines) are per-frame events at their place in the stream
         is_event = undecided & ~is_fb
         # decode feedback and mark out-of-range
@@ -478,7 +521,7 @@ def replay(
 ) -> ReplayResult:
     """Replay logs in order; the library entry point (the CLI wraps it)."""
     codec = Codec(cfg)
-    sink = RowSink(csv)
+    sink = RowSink(csv, plot=False)
     return Replayer(cfg, codec, opts, sink).run(paths)
 
 
@@ -581,7 +624,7 @@ def main(args: argparse.Namespace) -> int:
             tmp_csv = args.csv.with_name(args.csv.name + ".part")
             csv_file = open(tmp_csv, "w", encoding="ascii", newline="\n")  # noqa: SIM115
         codec = Codec(cfg)
-        sink = RowSink(csv_file)
+        sink = RowSink(csv_file, plot=args.plot is not None)
         res = Replayer(cfg, codec, opts, sink).run(list(args.logs))
         if csv_file is not None:
             csv_file.close()

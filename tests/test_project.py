@@ -1,0 +1,61 @@
+"""The project's promises about itself: quick start, CI, documentation."""
+
+from __future__ import annotations
+
+import re
+
+import yaml
+
+from tests.conftest import ROOT
+
+README = (ROOT / "README.md").read_text()
+
+
+def quick_start_commands() -> list[str]:
+    section = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```sh\n(.*?)\n```", section, flags=re.S)
+
+
+def test_quick_start_has_exactly_two_commands() -> None:
+    cmds = quick_start_commands()
+    assert len(cmds) == 2
+    assert all("\n" not in c for c in cmds)
+    assert ".venv" in cmds[0] and ".venv" in cmds[1]
+
+
+def test_ci_runs_readme_test_command_verbatim() -> None:
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert quick_start_commands()[1] in ci
+    assert any(line.startswith(".venv/bin/ruff check src") for line in ci)
+    assert any(line.startswith(".venv/bin/mypy src") for line in ci)
+
+
+def test_readme_documents_every_config_key() -> None:
+    for name in ("diffdrive.yaml", "articulated.yaml"):
+        data = yaml.safe_load((ROOT / "config" / name).read_text())
+        for section in ("robot", "control", "state"):
+            for key in data[section]:
+                assert f"`{section}.{key}`" in README, key
+        for key in data["can"]:
+            if key != "signals":
+                assert f"`can.{key}`" in README, key
+    for key in (
+        "control.feedback_cycle_s",
+        "control.feedback_timeout_s",
+        "can.bitrate",
+        "control.max_jerk_mps3",
+        "state.file",
+    ):
+        assert f"`{key}`" in README
+
+
+def test_readme_documents_every_replay_option() -> None:
+    from candrive.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    replay = sub.choices["replay"]  # type: ignore[union-attr]
+    for action in replay._actions:
+        for opt in action.option_strings:
+            if opt.startswith("--") and opt not in ("--help", "--config", "--verbose"):
+                assert f"`{opt}" in README, opt
