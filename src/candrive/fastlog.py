@@ -251,6 +251,7 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: bytes | None) -> Pars
                     if dl > 0
                     else np.zeros(lines.shape[0], bool)
                 )
+                good &= ~is_r | (dl <= 2)  # remote: "R" or "R<dlc>" only
                 if dl == 1:
                     good &= is_r
                 elif dl == 2:
@@ -331,11 +332,14 @@ def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
     for _ in range(_MAX_LAYOUTS):
         if todo.shape[0] == 0:
             break
-        first = todo[0]
-        line = bytes(a[starts[first] : ends[first]])
-        o1 = line.find(b" ")
-        o2 = line.find(b" ", o1 + 1)
-        if o1 < 10 or o2 <= o1 + 1 or line[:1] != b"(" or line[o1 - 1 : o1] != b")":
+        # learn the layout from the first of the next few lines that has one
+        for first in todo[:16].tolist():
+            line = bytes(a[starts[first] : ends[first]])
+            o1 = line.find(b" ")
+            o2 = line.find(b" ", o1 + 1)
+            if o1 >= 10 and o2 > o1 + 1 and line[:1] == b"(" and line[o1 - 1 : o1] == b")":
+                break
+        else:
             break
         st = starts[todo]
         ln = ends[todo] - st
