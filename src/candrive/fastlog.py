@@ -334,10 +334,10 @@ def parse_chunk(buf: bytes, channel: bytes | None = None) -> ParsedChunk:
             break
         # learn the layout from the first of the next few lines that has one
         for first in todo[:16].tolist():
-            line = bytes(a[starts[first] : ends[first]])
-            o1 = line.find(b" ")
-            o2 = line.find(b" ", o1 + 1)
-            if o1 >= 10 and o2 > o1 + 1 and line[:1] == b"(" and line[o1 - 1 : o1] == b")":
+            text = bytes(a[starts[first] : ends[first]])
+            o1 = text.find(b" ")
+            o2 = text.find(b" ", o1 + 1)
+            if o1 >= 10 and o2 > o1 + 1 and text[:1] == b"(" and text[o1 - 1 : o1] == b")":
                 break
         else:
             break

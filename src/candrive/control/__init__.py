@@ -1,0 +1,1 @@
+"""Control: the go-to-pose state machine and the speed limiter (pure)."""
