@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -345,6 +345,7 @@ class Codec:
         self._compile()
         self.clamp_count = 0
         self._alive = 0
+        self._cmd_decoders: dict[int, FastDecoder] = {}
 
     # ------------------------------------------------------------------ load-time checks
     def _resolve_roles(self) -> None:
@@ -866,6 +867,76 @@ class Codec:
                 s = self.roles[role].signal
                 vals[role] = v % (1 << s.length) if not s.is_signed else v
         return self._encode_outputs(vals)
+
+    # ------------------------------------------------------------------ the other side
+    # What a drive or a host puts on the bus: used by the plant simulator and tests.
+    def _encoder_for(self, message: Any) -> FastEncoder:
+        enc = self._encoders.get(message.frame_id)
+        if enc is None:
+            enc = self._encoders[message.frame_id] = FastEncoder(message)
+        return enc
+
+    def _raws_for(self, values: Mapping[str, float]) -> list[OutFrame]:
+        by_msg: dict[int, tuple[Any, dict[str, int | float]]] = {}
+        for role, v in values.items():
+            r = self.roles[role]
+            raw, _ = self._raw_for(role, v)
+            by_msg.setdefault(r.message.frame_id, (r.message, {}))[1][r.signal.name] = raw
+        return [OutFrame(fid, self._encoder_for(m).pack(raws)) for fid, (m, raws) in by_msg.items()]
+
+    def encode_counts(self, raw_left: int, raw_right: int) -> list[OutFrame]:
+        """WHEEL_ENCODERS frame(s) carrying two counter values (packed modulo the width)."""
+        by_msg: dict[int, tuple[Any, dict[str, int | float]]] = {}
+        for role, raw in (("left_count", raw_left), ("right_count", raw_right)):
+            r = self.roles[role]
+            by_msg.setdefault(r.message.frame_id, (r.message, {}))[1][r.signal.name] = raw
+        return [OutFrame(fid, self._encoder_for(m).pack(raws)) for fid, (m, raws) in by_msg.items()]
+
+    def encode_counts_side(self, side: int, raw: int) -> OutFrame:
+        """One wheel's counter frame, for feedback split over two messages."""
+        r = self.roles["left_count" if side == 0 else "right_count"]
+        return OutFrame(r.message.frame_id, self._encoder_for(r.message).pack({r.signal.name: raw}))
+
+    def encode_machine_state(self, speed_mps: float, joint_angle_rad: float) -> list[OutFrame]:
+        return self._raws_for({"speed": speed_mps, "joint_angle": joint_angle_rad})
+
+    def encode_goal(self, x_m: float, y_m: float, theta_rad: float) -> list[OutFrame]:
+        return self._raws_for({"goal_x": x_m, "goal_y": y_m, "goal_theta": theta_rad})
+
+    def encode_set_pose(self, x_m: float, y_m: float, theta_rad: float) -> list[OutFrame]:
+        return self._raws_for({"set_pose_x": x_m, "set_pose_y": y_m, "set_pose_theta": theta_rad})
+
+    def encode_control(self, command: Command) -> list[OutFrame]:
+        r = self.roles["control_command"]
+        return [
+            OutFrame(
+                r.message.frame_id, self._encoder_for(r.message).pack({r.signal.name: int(command)})
+            )
+        ]
+
+    def decode_command(self, arbitration_id: int, data: bytes) -> dict[str, float | None] | None:
+        """A command frame as the drive reads it: {role: value}; HOLD reads as None."""
+        cmd_roles = [
+            n
+            for n in COMMAND_ROLES[self.kind]
+            if n in self.roles and self.roles[n].message.frame_id == arbitration_id
+        ]
+        if not cmd_roles:
+            return None
+        msg = self.roles[cmd_roles[0]].message
+        if len(data) < msg.length:
+            return None
+        dec = self._cmd_decoders.get(arbitration_id)
+        if dec is None:
+            dec = FastDecoder(msg, [self.roles[n].signal.name for n in cmd_roles])
+            self._cmd_decoders[arbitration_id] = dec
+        out: dict[str, float | None] = {}
+        for n, raw in zip(cmd_roles, dec.raw(data), strict=True):
+            if n == "joint_angle_cmd" and self.hold_raw is not None and raw == self.hold_raw:
+                out[n] = None
+            else:
+                out[n] = self.roles[n].to_ours(raw)
+        return out
 
     # ------------------------------------------------------------------ helpers for tools
     def pose_resolution(self) -> tuple[float, float]:

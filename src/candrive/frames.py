@@ -44,12 +44,18 @@ IGNORED = frozenset({FrameClass.UNKNOWN_ID, FrameClass.OWN_OUTPUT})
 class CanFrame(Protocol):
     """What the codec reads of a received frame; ``can.Message`` satisfies it."""
 
-    arbitration_id: int
-    is_extended_id: bool
-    is_remote_frame: bool
-    is_error_frame: bool
-    is_fd: bool
-    data: bytes | bytearray
+    @property
+    def arbitration_id(self) -> int: ...
+    @property
+    def is_extended_id(self) -> bool: ...
+    @property
+    def is_remote_frame(self) -> bool: ...
+    @property
+    def is_error_frame(self) -> bool: ...
+    @property
+    def is_fd(self) -> bool: ...
+    @property
+    def data(self) -> bytes | bytearray: ...
 
 
 class RawFrame(NamedTuple):

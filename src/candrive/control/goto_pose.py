@@ -99,8 +99,9 @@ class Warn(IntFlag):
     ERROR_PASSIVE = 16
 
 
-MOVING = frozenset({State.ROTATE_TO_TARGET, State.DRIVE, State.ROTATE_TO_HEADING,
-                    State.FOLLOW_PATH})
+MOVING = frozenset(
+    {State.ROTATE_TO_TARGET, State.DRIVE, State.ROTATE_TO_HEADING, State.FOLLOW_PATH}
+)
 # causes that persist: CLEAR_FAULT cannot clear them while present
 PERSISTENT = Fault.STALE_FEEDBACK | Fault.BUS_ERROR
 
@@ -235,8 +236,7 @@ class GotoPose:
         if self.state is State.FAULT:
             return False
         if goal.raw and (
-            (self.goal is not None and goal.raw == self.goal.raw)
-            or goal.raw == self._just_reached
+            (self.goal is not None and goal.raw == self.goal.raw) or goal.raw == self._just_reached
         ):
             return False  # a resent identical goal changes nothing
         self.goal = goal
@@ -244,8 +244,7 @@ class GotoPose:
         dist = math.hypot(goal.x - pose.x, goal.y - pose.y)
         bearing = math.atan2(goal.y - pose.y, goal.x - pose.x)
         behind = abs(wrap_angle(bearing - pose.theta)) > 0.5 * math.pi
-        self.reverse = (self.p.allow_reverse and behind
-                        and dist <= self.p.reverse_max_distance_m)
+        self.reverse = self.p.allow_reverse and behind and dist <= self.p.reverse_max_distance_m
         self._enter(self._first_phase(pose), t, pose)
         return True
 
@@ -279,8 +278,9 @@ class GotoPose:
             k = p.max_wheel_speed_mps / need
             v_t, w_t = v_t * k, w_t * k
         if p.max_jerk_mps3 is not None:
-            self.v, self._accel = jerk_limit(self.v, self._accel, v_t, p.max_accel_mps2,
-                                             p.max_jerk_mps3, dt_s)
+            self.v, self._accel = jerk_limit(
+                self.v, self._accel, v_t, p.max_accel_mps2, p.max_jerk_mps3, dt_s
+            )
         else:
             self.v = rate_limit(self.v, v_t, p.max_accel_mps2, dt_s)
         self.omega = rate_limit(self.omega, w_t, p.max_angular_accel_radps2, dt_s)
@@ -328,8 +328,9 @@ class GotoPose:
         lx, ly = g.x - sx, g.y - sy
         length = math.hypot(lx, ly)
         if length < 1e-9:
-            ux, uy = (dx / dist, dy / dist) if dist > 0 else (math.cos(pose.theta),
-                                                              math.sin(pose.theta))
+            ux, uy = (
+                (dx / dist, dy / dist) if dist > 0 else (math.cos(pose.theta), math.sin(pose.theta))
+            )
         else:
             ux, uy = lx / length, ly / length
         remaining = dx * ux + dy * uy
@@ -355,8 +356,10 @@ class GotoPose:
         """Turn-rate target for a heading error: brake to stop on it, never below creep."""
         p = self.p
         a = abs(err) - p.heading_tolerance_rad * 0.25 - abs(self.omega) * p.lag_s
-        rate = min(p.omega_max_radps,
-                   stopping_speed(max(a, 0.0), p.brake_fraction * p.max_angular_accel_radps2))
+        rate = min(
+            p.omega_max_radps,
+            stopping_speed(max(a, 0.0), p.brake_fraction * p.max_angular_accel_radps2),
+        )
         return math.copysign(max(rate, p.creep_radps), err)
 
     def _supervise(self, t: float, pose: Pose) -> bool:
@@ -375,9 +378,7 @@ class GotoPose:
             metric, eps = abs(wrap_angle(want - pose.theta)), p.stall_progress_rad
         else:
             metric, eps = abs(wrap_angle(g.theta - pose.theta)), p.stall_progress_rad
-        if metric < ph.best - eps:
-            ph.best, ph.best_t = metric, t
-        elif math.isinf(ph.best):
+        if metric < ph.best - eps or math.isinf(ph.best):
             ph.best, ph.best_t = metric, t
         if t - ph.best_t > p.stall_timeout_s or t - ph.started_t > p.phase_timeout_s:
             self.fault(Fault.TIMEOUT, t, pose)

@@ -15,17 +15,25 @@ def rate_limit(previous: float, target: float, max_rate: float, dt_s: float) -> 
     return clamp(target, previous - step, previous + step)
 
 
-def jerk_limit(previous: float, previous_rate: float, target: float, max_rate: float,
-               max_jerk: float, dt_s: float) -> tuple[float, float]:
+def jerk_limit(
+    previous: float,
+    previous_rate: float,
+    target: float,
+    max_rate: float,
+    max_jerk: float,
+    dt_s: float,
+) -> tuple[float, float]:
     """Rate- and jerk-limited step toward ``target``; returns (value, rate).
 
     The rate may change by ``max_jerk·dt`` per step, and is capped so that it can still
     be brought to zero on reaching the target (no overshoot from the jerk limit).
     """
     want = (target - previous) / dt_s if dt_s > 0 else 0.0
-    # the largest rate from which we can still stop (rate → 0) within the remaining gap
+    # The largest rate r from which discrete steps can still ramp the rate to zero
+    # within the remaining gap: r·dt + r²/(2j) + r·dt/2 ≤ gap.
     gap = abs(target - previous)
-    stop_rate = math.sqrt(2.0 * max_jerk * gap)
+    j = max_jerk
+    stop_rate = j * (-1.5 * dt_s + math.sqrt(2.25 * dt_s * dt_s + 2.0 * gap / j))
     want = clamp(want, -min(max_rate, stop_rate), min(max_rate, stop_rate))
     rate = rate_limit(previous_rate, want, max_jerk, dt_s)
     value = previous + rate * dt_s
@@ -39,8 +47,9 @@ def stopping_speed(distance: float, decel: float) -> float:
     return math.sqrt(2.0 * decel * distance) if distance > 0 else 0.0
 
 
-def scale_to_wheel_limit(v_left: float, v_right: float, max_wheel_speed: float
-                         ) -> tuple[float, float, bool]:
+def scale_to_wheel_limit(
+    v_left: float, v_right: float, max_wheel_speed: float
+) -> tuple[float, float, bool]:
     """Scale both wheels together so neither exceeds the limit (keeps the curvature)."""
     m = max(abs(v_left), abs(v_right))
     if m <= max_wheel_speed or m == 0.0:

@@ -1,0 +1,265 @@
+"""The sans-IO drive core: received frames and clock ticks in, frames to send out.
+
+In the spirit of h11: it owns the codec, the odometry (through :class:`Ingest`) and the
+controller, applies every rule of the contract — goals and their idempotency, set and
+reset pose, refusing goals before the first feedback, fault latching, the zero command,
+staleness — and never touches a bus or reads a clock.  The asyncio daemon and the
+lockstep simulation drive the same core:
+
+* :meth:`DriveCore.receive` with each received frame, its own timestamp (integer µs, for
+  integration) and the monotonic time it was received (seconds, for deadlines);
+* :meth:`DriveCore.tick` at ``control.command_rate_hz`` with the monotonic time; it
+  returns the frames to send now: the command every tick, POSE, VELOCITY and
+  DRIVE_STATUS at their cycle times;
+* :meth:`DriveCore.bus_error` and :meth:`DriveCore.send_dropped` from the shell.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from candrive.codec import Codec
+from candrive.config import DIFFERENTIAL, Config
+from candrive.control.goto_pose import DiffParams, Fault, Goal, GotoPose, State, Warn
+from candrive.frames import (
+    CanFrame,
+    Command,
+    ControlInput,
+    FrameClass,
+    GoalInput,
+    OutFrame,
+    SetPoseInput,
+)
+from candrive.ingest import Ingest
+from candrive.kinematics import Pose
+from candrive.odometry import Outcome
+
+log = logging.getLogger(__name__)
+
+WARNING_HOLD_S = 1.0
+
+
+def diff_params(cfg: Config) -> DiffParams:
+    c, r = cfg.control, cfg.robot
+    return DiffParams(
+        wheel_separation_m=r.wheel_separation_m,
+        max_wheel_speed_mps=r.max_wheel_speed_mps,
+        v_ahead_mps=c.v_ahead_mps,
+        v_rot_mps=c.v_rot_mps,
+        max_accel_mps2=c.max_accel_mps2,
+        max_angular_accel_radps2=c.max_angular_accel_radps2,
+        max_jerk_mps3=c.max_jerk_mps3,
+        position_tolerance_m=c.position_tolerance_m,
+        heading_tolerance_rad=c.heading_tolerance_rad,
+        allow_reverse=c.allow_reverse,
+        reverse_max_distance_m=c.reverse_max_distance_m,
+        stall_timeout_s=c.stall_timeout_s,
+        phase_timeout_s=c.phase_timeout_s,
+    )
+
+
+@dataclass(slots=True)
+class CoreCounters:
+    goals_refused: int = 0
+    goals_ignored: int = 0
+    commands_sent: int = 0
+    commands_clamped: int = 0
+    send_dropped: int = 0
+
+
+@dataclass
+class DriveCore:
+    """See the module docstring.  One instance per bus session."""
+
+    cfg: Config
+    codec: Codec
+    start: Pose = Pose(0.0, 0.0, 0.0)
+    ingest: Ingest = field(init=False)
+    ctl: GotoPose = field(init=False)
+    counters: CoreCounters = field(default_factory=CoreCounters)
+
+    def __post_init__(self) -> None:
+        if self.cfg.robot.kind != DIFFERENTIAL:
+            raise NotImplementedError("the articulated go-to-pose controller is not built yet")
+        self.ingest = Ingest(self.cfg, self.codec, self.start)
+        self.ctl = GotoPose(diff_params(self.cfg))
+        self.period_s = 1.0 / self.cfg.control.command_rate_hz
+        self.timeout_s = self.codec.feedback_timeout_s
+        self._last_fb_now: float | None = None
+        self._last_tick: float | None = None
+        self._warn_until: dict[Warn, float] = {}
+        self._due: dict[str, float] = {}
+        self._stale = False
+        self._bus_error = False
+        self.last_command: OutFrame | None = None
+
+    # ------------------------------------------------------------------ state
+    @property
+    def has_feedback(self) -> bool:
+        return self._last_fb_now is not None
+
+    @property
+    def pose(self) -> Pose:
+        return self.ingest.odometry.pose
+
+    @property
+    def state(self) -> State:
+        return self.ctl.state
+
+    @property
+    def faults(self) -> Fault:
+        return self.ctl.faults
+
+    def warnings(self, now: float) -> Warn:
+        w = Warn.NONE
+        for bit, until in self._warn_until.items():
+            if now <= until:
+                w |= bit
+        if not self.has_feedback:
+            w |= Warn.NO_FEEDBACK_YET
+        return w
+
+    def _warn(self, bit: Warn, now: float) -> None:
+        self._warn_until[bit] = now + WARNING_HOLD_S
+
+    # ------------------------------------------------------------------ input
+    def receive(self, frame: CanFrame, t_us: int, now: float) -> FrameClass:
+        """One received frame: its own timestamp ``t_us`` and the receive time ``now``."""
+        cls, payload = self.ingest.feed(frame, t_us)
+        if cls is FrameClass.FEEDBACK:
+            if payload is Outcome.UPDATE or payload is Outcome.PENDING:
+                self._last_fb_now = now
+        elif cls is FrameClass.GLITCH:
+            self._warn(Warn.GLITCH, now)
+        elif cls is FrameClass.COMMAND_INPUT:
+            events = (
+                payload
+                if isinstance(payload, tuple) and not hasattr(payload, "_fields")
+                else (payload,)
+            )
+            for ev in events:
+                self._input(ev, now)
+        return cls
+
+    def _input(self, ev: Any, now: float) -> None:
+        ctl = self.ctl
+        pose = self.pose
+        if isinstance(ev, GoalInput):
+            if not self.has_feedback:
+                self.counters.goals_refused += 1
+                self._warn(Warn.NO_FEEDBACK_YET, now)
+                log.warning(
+                    "goal (%.3f, %.3f, %.3f) refused: no feedback yet", ev.x, ev.y, ev.theta
+                )
+                return
+            if not ctl.set_goal(Goal(ev.x, ev.y, ev.theta, ev.raw), now, pose):
+                if ctl.state is State.FAULT:
+                    self.counters.goals_refused += 1
+                else:
+                    self.counters.goals_ignored += 1
+        elif isinstance(ev, SetPoseInput):
+            self.ingest.odometry.set_pose(Pose(ev.x, ev.y, ev.theta))
+            ctl.cancel(now, self.pose)
+        elif isinstance(ev, ControlInput):
+            cmd = ev.command
+            if cmd is Command.CANCEL:
+                ctl.cancel(now, pose)
+            elif cmd is Command.ESTOP:
+                ctl.fault(Fault.ESTOP, now, pose)
+            elif cmd is Command.CLEAR_FAULT:
+                ctl.clear_fault(now, pose)
+            elif cmd is Command.RESET_POSE:
+                self.ingest.odometry.set_pose(Pose(0.0, 0.0, 0.0))
+                ctl.cancel(now, self.pose)
+
+    def bus_error(self, now: float, active: bool) -> None:
+        """Bus-off, persistent send failure or interface lost (``active``), or recovered."""
+        if active and not self._bus_error:
+            self.ctl.fault(Fault.BUS_ERROR, now, self.pose, persistent=True)
+        elif not active:
+            self.ctl.cause_gone(Fault.BUS_ERROR)
+        self._bus_error = active
+
+    def send_dropped(self, now: float) -> None:
+        self.counters.send_dropped += 1
+        self._warn(Warn.SEND_DROPPED, now)
+
+    def error_passive(self, now: float) -> None:
+        self._warn(Warn.ERROR_PASSIVE, now)
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, now: float) -> list[OutFrame]:
+        """One control tick; returns the frames to send now, command first."""
+        dt = self.period_s if self._last_tick is None else max(0.0, now - self._last_tick)
+        dt = min(dt, 2 * self.period_s)  # after a hiccup, ramps continue, never jump
+        self._last_tick = now
+        ctl = self.ctl
+        pose = self.pose
+        if self._last_fb_now is not None:
+            stale = now - self._last_fb_now > self.timeout_s
+            if stale and not self._stale:
+                log.error("feedback stale: none for %.3f s", now - self._last_fb_now)
+                ctl.fault(Fault.STALE_FEEDBACK, now, pose, persistent=True)
+            elif not stale and self._stale:
+                ctl.cause_gone(Fault.STALE_FEEDBACK)
+            self._stale = stale
+        out: list[OutFrame] = []
+        cmd = ctl.step(now, pose, dt) if self.has_feedback else None
+        if cmd is None or cmd.zero:
+            frames = self.codec.encode_zero()
+        else:
+            frames, clamped = self.codec.encode_wheel_speeds(cmd.v_left_mps, cmd.v_right_mps)
+            if clamped:
+                self.counters.commands_clamped += 1
+                self._warn(Warn.COMMAND_CLAMPED, now)
+        if frames:
+            out.extend(frames)
+            self.counters.commands_sent += 1
+            self.last_command = frames[0]
+        out.extend(self._outputs(now))
+        return out
+
+    def zero_command(self) -> list[OutFrame]:
+        """The zero command, for the shell's stop paths."""
+        frames = self.codec.encode_zero()
+        return frames or []
+
+    def _is_due(self, name: str, now: float) -> bool:
+        cycle = self.codec.output_cycle_s[name]
+        due = self._due.get(name)
+        if due is None or now + 1e-9 >= due:
+            nxt = (due if due is not None else now) + cycle
+            self._due[name] = nxt if nxt > now else now + cycle
+            return True
+        return False
+
+    def _outputs(self, now: float) -> list[OutFrame]:
+        out: list[OutFrame] = []
+        codec = self.codec
+        if self._is_due("pose", now):
+            p = self.pose
+            out.extend(codec.encode_pose(p.x, p.y, p.theta))
+        if self._is_due("velocity", now):
+            v, w = self.ingest.odometry.velocity()
+            out.extend(codec.encode_velocity(v, w))
+        if self._is_due("status", now):
+            out.extend(
+                codec.encode_status(
+                    int(self.ctl.state),
+                    int(self.ctl.faults),
+                    int(self.warnings(now)),
+                    self.ctl.goals_reached,
+                    self.ingest.frames.rejected,
+                )
+            )
+        return out
+
+    def status_line(self, now: float) -> str:
+        p = self.pose
+        return (
+            f"{self.ctl.state.name} faults={self.ctl.faults!s} x={p.x:.3f} y={p.y:.3f} "
+            f"theta={math.degrees(p.theta):.1f}°"
+        )

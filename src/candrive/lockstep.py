@@ -1,0 +1,128 @@
+"""The lockstep harness: plant → frames → drive core → frames → plant, in simulated time.
+
+One deterministic loop, no asyncio and no bus: the plant's feedback frames are encoded
+with the codec and fed to the core with their own (jittered) timestamps; the core's
+command frames are decoded as the drive would and given to the plant.  A ten-minute
+drive runs in seconds.  Tests, ``bench/`` and (later) ``candrive demo --fast`` use it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from candrive.codec import Codec
+from candrive.config import Config
+from candrive.core import DriveCore
+from candrive.frames import Command, OutFrame, RawFrame
+from candrive.kinematics import Pose
+from candrive.plant import DiffPlant, DiffPlantParams
+
+
+@dataclass(slots=True)
+class CommandSample:
+    """A command frame as the drive decoded it, and the controller's body speeds."""
+
+    t: float
+    v_left: float
+    v_right: float
+    state: int
+    v: float
+    omega: float
+
+
+@dataclass
+class Lockstep:
+    """A differential robot and its drive core in one simulated-time loop."""
+
+    cfg: Config
+    plant_params: DiffPlantParams = field(default_factory=DiffPlantParams)
+    start: Pose = Pose(0.0, 0.0, 0.0)
+    record: bool = True
+
+    def __post_init__(self) -> None:
+        self.codec = Codec(self.cfg)
+        self.core = DriveCore(self.cfg, self.codec, self.start)
+        self.plant = DiffPlant(self.plant_params, pose=self.start)
+        self.t = 0.0
+        self._next_tick = 0.0
+        self.period = self.core.period_s
+        self.commands: list[CommandSample] = []
+        self.sent: list[tuple[float, OutFrame]] = []
+        self.feedback_delay_s = 0.0  # frame stamp → reception (bus + kernel)
+        self.feed_enabled = True  # a test can cut the feedback (stale feedback)
+        self.commands_enabled = True  # or the commands (the plant's watchdog)
+
+    # ------------------------------------------------------------------ inputs
+    def _deliver(self, frames: list[OutFrame]) -> None:
+        for f in frames:
+            self.core.receive(RawFrame(f.arbitration_id, f.data), round(self.t * 1e6), self.t)
+
+    def send_goal(self, x: float, y: float, theta: float) -> None:
+        self._deliver(self.codec.encode_goal(x, y, theta))
+
+    def send_set_pose(self, x: float, y: float, theta: float) -> None:
+        self._deliver(self.codec.encode_set_pose(x, y, theta))
+
+    def send_control(self, command: Command) -> None:
+        self._deliver(self.codec.encode_control(command))
+
+    # ------------------------------------------------------------------ loop
+    def run(self, duration_s: float, until: Callable[[Lockstep], bool] | None = None) -> bool:
+        """Advance ``duration_s`` of simulated time, or until ``until(self)`` holds."""
+        end = self.t + duration_s
+        plant = self.plant
+        core = self.core
+        codec = self.codec
+        cmd_ids = set(codec.command_ids)
+        while self.t < end - 1e-12:
+            t_next = min(self._next_tick, plant.next_feedback_t, end)
+            plant.advance(t_next)
+            self.t = t_next
+            fb = plant.feedback_due()
+            if fb is not None and self.feed_enabled:
+                stamp, (raw_l, raw_r) = fb
+                for f in codec.encode_counts(raw_l, raw_r):
+                    core.receive(
+                        RawFrame(f.arbitration_id, f.data),
+                        round(stamp * 1e6),
+                        self.t + self.feedback_delay_s,
+                    )
+            if self.t + 1e-12 >= self._next_tick:
+                self._next_tick += self.period
+                for f in core.tick(self.t):
+                    if self.record:
+                        self.sent.append((self.t, f))
+                    if f.arbitration_id in cmd_ids and self.commands_enabled:
+                        d = codec.decode_command(f.arbitration_id, f.data)
+                        if d is not None:
+                            vl, vr = d["left_speed_cmd"], d["right_speed_cmd"]
+                            assert vl is not None and vr is not None
+                            plant.command(self.t, vl, vr)
+                            if self.record:
+                                self.commands.append(
+                                    CommandSample(
+                                        self.t, vl, vr, int(core.state), core.ctl.v, core.ctl.omega
+                                    )
+                                )
+                if until is not None and until(self):
+                    return True
+        return False
+
+    def drive_to(self, x: float, y: float, theta: float, timeout_s: float = 120.0) -> bool:
+        """Send a goal and run until it is reached (True) or something else happens."""
+        from candrive.control.goto_pose import State
+
+        reached0 = self.core.ctl.goals_reached
+        self.send_goal(x, y, theta)
+        return (
+            self.run(
+                timeout_s,
+                lambda h: h.core.ctl.goals_reached > reached0 or h.core.state is State.FAULT,
+            )
+            and self.core.ctl.goals_reached > reached0
+        )
+
+    def true_error(self, x: float, y: float) -> float:
+        return math.hypot(self.plant.pose.x - x, self.plant.pose.y - y)

@@ -1,0 +1,282 @@
+"""Plant simulators: the robot's true motion and what its drive electronics report.
+
+Pure truth models, stepped with ``dt`` in simulated time; they know nothing of buses or
+DBCs.  The differential plant takes wheel-speed commands and produces integer encoder
+counter values; the articulated plant takes a speed and a joint-angle set-point and
+produces measured speed and joint angle.  Imperfections are configurable:
+
+* command latency, a first-order wheel (or joint) response with an acceleration (rate)
+  limit, and a command watchdog that stops the wheels when commands stop, like real
+  drives;
+* the systematic errors UMBmark measures — left and right wheel-radius errors and a
+  wheelbase error — plus random slip;
+* quantization (counters are integers), counters starting near wrap-around, dropped
+  feedback frames and timestamp jitter (produced by :meth:`feedback_due`).
+
+The true motion is integrated finely (``step_s``, 1 ms by default), independent of the
+feedback rate, with the exact-arc kinematics of :mod:`candrive.kinematics`.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, field
+
+from candrive.kinematics import Pose, wrap_angle
+from candrive.kinematics.arc import arc_delta
+
+
+@dataclass(frozen=True, slots=True)
+class DiffPlantParams:
+    wheel_separation_m: float = 0.40  # the nominal l (the controller's)
+    meters_per_count: float = 1e-4  # nominal step
+    latency_s: float = 0.0  # command → wheels
+    tau_s: float = 0.0  # first-order wheel-speed time constant (0: instant)
+    max_wheel_accel_mps2: float = math.inf
+    radius_error_left: float = 0.0  # true travel = nominal × (1 + error)
+    radius_error_right: float = 0.0
+    wheelbase_error: float = 0.0  # true l = l × (1 + error)
+    slip_std: float = 0.0  # relative random slip per step
+    counter_start: int = 0  # counters start here (near 2**31 to test wrap-around)
+    counter_bits: int = 32
+    counter_signed: bool = True
+    watchdog_s: float = 0.25  # wheels stop when no command for this long
+    feedback_period_s: float = 0.01
+    drop_prob: float = 0.0  # a feedback frame is lost
+    jitter_s: float = 0.0  # uniform ± on the reported timestamps
+    step_s: float = 0.001
+    seed: int = 0
+
+
+@dataclass
+class DiffPlant:
+    """A differential robot: commands in, true pose and encoder counters out."""
+
+    p: DiffPlantParams
+    pose: Pose = Pose(0.0, 0.0, 0.0)
+    t: float = 0.0
+    wl: float = 0.0  # actual wheel surface speeds (nominal-radius equivalent), m/s
+    wr: float = 0.0
+    counts_l: float = 0.0  # counts turned since the start (real-valued; reported floored)
+    counts_r: float = 0.0
+    _queue: deque[tuple[float, float, float]] = field(default_factory=deque)
+    _target: tuple[float, float] = (0.0, 0.0)
+    _last_cmd_t: float = -math.inf
+    _next_fb: float = 0.0
+    _rng: random.Random = field(default_factory=random.Random)
+    sent_frames: int = 0
+    dropped_frames: int = 0
+    path_length_m: float = 0.0
+    blocked: bool = False  # the wheels are held (an obstacle, a stalled motor)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.p.seed)
+        self._next_fb = self.p.feedback_period_s
+
+    def command(self, t: float, v_left_mps: float, v_right_mps: float) -> None:
+        """A wheel-speed command received at ``t``; it takes effect after the latency."""
+        self._queue.append((t + self.p.latency_s, v_left_mps, v_right_mps))
+        self._last_cmd_t = t
+
+    def advance(self, until_t: float) -> None:
+        """Integrate the true motion up to ``until_t`` in steps of ``step_s``."""
+        p = self.p
+        while self.t < until_t - 1e-12:
+            dt = min(p.step_s, until_t - self.t)
+            self._step(dt)
+
+    def _step(self, dt: float) -> None:
+        p = self.p
+        t = self.t
+        q = self._queue
+        while q and q[0][0] <= t:
+            _, a, b = q.popleft()
+            self._target = (a, b)
+        tl, tr = self._target
+        if t - self._last_cmd_t > p.watchdog_s:
+            tl = tr = 0.0  # the drive's own watchdog
+        if self.blocked:
+            self.wl = self.wr = 0.0
+        else:
+            self.wl = self._respond(self.wl, tl, dt)
+            self.wr = self._respond(self.wr, tr, dt)
+        dl_nom = self.wl * dt
+        dr_nom = self.wr * dt
+        self.counts_l += dl_nom / p.meters_per_count
+        self.counts_r += dr_nom / p.meters_per_count
+        sl = sr = 1.0
+        if p.slip_std:
+            sl += self._rng.gauss(0.0, p.slip_std)
+            sr += self._rng.gauss(0.0, p.slip_std)
+        dl = dl_nom * (1.0 + p.radius_error_left) * sl
+        dr = dr_nom * (1.0 + p.radius_error_right) * sr
+        l_true = p.wheel_separation_m * (1.0 + p.wheelbase_error)
+        d = 0.5 * (dl + dr)
+        dth = (dr - dl) / l_true
+        dx, dy = arc_delta(d, self.pose.theta, dth)
+        self.pose = Pose(self.pose.x + dx, self.pose.y + dy, wrap_angle(self.pose.theta + dth))
+        self.path_length_m += abs(d)
+        self.t = t + dt
+
+    def _respond(self, actual: float, target: float, dt: float) -> float:
+        p = self.p
+        want = (
+            actual + (target - actual) * (1.0 - math.exp(-dt / p.tau_s)) if p.tau_s > 0 else target
+        )
+        step = p.max_wheel_accel_mps2 * dt
+        return min(max(want, actual - step), actual + step)
+
+    def raw_counts(self) -> tuple[int, int]:
+        """The counters as the drive reports them: integers, wrapped to the signal."""
+        p = self.p
+        return (
+            _wrap(p.counter_start + math.floor(self.counts_l), p.counter_bits, p.counter_signed),
+            _wrap(p.counter_start + math.floor(self.counts_r), p.counter_bits, p.counter_signed),
+        )
+
+    def feedback_due(self) -> tuple[float, tuple[int, int]] | None:
+        """If a feedback frame is due at the current time: (reported timestamp, counts).
+
+        Dropped frames return None (and are counted); the timestamp carries the jitter.
+        """
+        p = self.p
+        if self.t + 1e-12 < self._next_fb:
+            return None
+        self._next_fb += p.feedback_period_s
+        if p.drop_prob and self._rng.random() < p.drop_prob:
+            self.dropped_frames += 1
+            return None
+        stamp = self.t + (self._rng.uniform(-p.jitter_s, p.jitter_s) if p.jitter_s else 0.0)
+        self.sent_frames += 1
+        return stamp, self.raw_counts()
+
+    @property
+    def next_feedback_t(self) -> float:
+        return self._next_fb
+
+
+def _wrap(v: int, bits: int, signed: bool) -> int:
+    m = 1 << bits
+    v %= m
+    if signed and v >= m >> 1:
+        v -= m
+    return v
+
+
+@dataclass(frozen=True, slots=True)
+class ArticulatedPlantParams:
+    front_length_m: float = 1.5  # a
+    rear_length_m: float = 2.0  # b
+    latency_s: float = 0.0
+    tau_speed_s: float = 0.0
+    max_accel_mps2: float = math.inf
+    tau_joint_s: float = 0.0  # first-order joint actuator
+    max_joint_rate_radps: float = math.inf  # and its rate limit
+    max_joint_angle_rad: float = 0.75
+    speed_quantum_mps: float = 0.001  # the measured speed's resolution
+    joint_quantum_rad: float = 0.0001
+    watchdog_s: float = 0.25
+    feedback_period_s: float = 0.02
+    drop_prob: float = 0.0
+    jitter_s: float = 0.0
+    step_s: float = 0.001
+    seed: int = 0
+
+
+@dataclass
+class ArticulatedPlant:
+    """An articulated machine, truth model of INTERFACES.md:
+
+    θ̇_front = (v·sin φ + b·φ̇) / (a·cos φ + b), the front-axle midpoint moving at v.
+    A speed set-point and a joint set-point come in (``None`` = HOLD: keep the joint).
+    """
+
+    p: ArticulatedPlantParams
+    pose: Pose = Pose(0.0, 0.0, 0.0)
+    t: float = 0.0
+    v: float = 0.0
+    phi: float = 0.0
+    _queue: deque[tuple[float, float, float | None]] = field(default_factory=deque)
+    _target: tuple[float, float | None] = (0.0, None)
+    _last_cmd_t: float = -math.inf
+    _next_fb: float = 0.0
+    _rng: random.Random = field(default_factory=random.Random)
+    sent_frames: int = 0
+    dropped_frames: int = 0
+    path_length_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.p.seed)
+        self._next_fb = self.p.feedback_period_s
+
+    def command(self, t: float, speed_mps: float, joint_rad: float | None) -> None:
+        self._queue.append((t + self.p.latency_s, speed_mps, joint_rad))
+        self._last_cmd_t = t
+
+    def advance(self, until_t: float) -> None:
+        while self.t < until_t - 1e-12:
+            self._step(min(self.p.step_s, until_t - self.t))
+
+    def _step(self, dt: float) -> None:
+        p = self.p
+        q = self._queue
+        while q and q[0][0] <= self.t:
+            _, sv, sj = q.popleft()
+            self._target = (sv, sj)
+        tv, tj = self._target
+        if self.t - self._last_cmd_t > p.watchdog_s:
+            tv, tj = 0.0, None
+        want_v = (
+            self.v + (tv - self.v) * (1.0 - math.exp(-dt / p.tau_speed_s))
+            if p.tau_speed_s > 0
+            else tv
+        )
+        dv = p.max_accel_mps2 * dt
+        v_new = min(max(want_v, self.v - dv), self.v + dv)
+        if tj is None:
+            phi_new = self.phi
+        else:
+            tj = min(max(tj, -p.max_joint_angle_rad), p.max_joint_angle_rad)
+            want = (
+                self.phi + (tj - self.phi) * (1.0 - math.exp(-dt / p.tau_joint_s))
+                if p.tau_joint_s > 0
+                else tj
+            )
+            dj = p.max_joint_rate_radps * dt
+            phi_new = min(max(want, self.phi - dj), self.phi + dj)
+        a, b = p.front_length_m, p.rear_length_m
+        phi_mid = 0.5 * (self.phi + phi_new)
+        v_mid = 0.5 * (self.v + v_new)
+        ds = v_mid * dt
+        dth = (ds * math.sin(phi_mid) + b * (phi_new - self.phi)) / (a * math.cos(phi_mid) + b)
+        dx, dy = arc_delta(ds, self.pose.theta, dth)
+        self.pose = Pose(self.pose.x + dx, self.pose.y + dy, wrap_angle(self.pose.theta + dth))
+        self.path_length_m += abs(ds)
+        self.v, self.phi = v_new, phi_new
+        self.t += dt
+
+    def measured(self) -> tuple[float, float]:
+        """(speed, joint angle) as the machine reports them, quantized."""
+        p = self.p
+        return (
+            round(self.v / p.speed_quantum_mps) * p.speed_quantum_mps,
+            round(self.phi / p.joint_quantum_rad) * p.joint_quantum_rad,
+        )
+
+    def feedback_due(self) -> tuple[float, tuple[float, float]] | None:
+        p = self.p
+        if self.t + 1e-12 < self._next_fb:
+            return None
+        self._next_fb += p.feedback_period_s
+        if p.drop_prob and self._rng.random() < p.drop_prob:
+            self.dropped_frames += 1
+            return None
+        stamp = self.t + (self._rng.uniform(-p.jitter_s, p.jitter_s) if p.jitter_s else 0.0)
+        self.sent_frames += 1
+        return stamp, self.measured()
+
+    @property
+    def next_feedback_t(self) -> float:
+        return self._next_fb
