@@ -45,6 +45,89 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from candrive.config import load_config
+    from candrive.daemon import Daemon
+    from candrive.systemd import setup_logging
+
+    cfg = load_config(args.config)
+    setup_logging(args.verbose)
+    daemon = Daemon(cfg, interface=args.interface, channel=args.channel)
+    return asyncio.run(daemon.run())
+
+
+def cmd_zero(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from candrive.config import load_config
+    from candrive.daemon import zero_once
+    from candrive.systemd import setup_logging
+
+    cfg = load_config(args.config)
+    setup_logging(args.verbose)
+    return asyncio.run(zero_once(cfg, args.interface, args.channel))
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from candrive.config import load_config
+    from candrive.plant import DiffPlantParams
+    from candrive.simnode import SimNode
+    from candrive.systemd import setup_logging
+
+    cfg = load_config(args.config)
+    if cfg.robot.kind != "differential":
+        raise CandriveError(
+            "candrive sim drives the differential robot only, for now",
+            file=args.config,
+            where="robot.kind",
+        )
+    setup_logging(args.verbose)
+    from candrive.codec import Codec
+
+    codec = Codec(cfg)
+    params = DiffPlantParams(
+        wheel_separation_m=cfg.robot.wheel_separation_m,
+        meters_per_count=cfg.robot.meters_per_count,
+        latency_s=args.latency,
+        tau_s=args.tau,
+        max_wheel_accel_mps2=args.wheel_accel,
+        radius_error_left=args.radius_error_left,
+        radius_error_right=args.radius_error_right,
+        wheelbase_error=args.wheelbase_error,
+        slip_std=args.slip,
+        counter_start=args.counter_start,
+        counter_bits=codec.counter_bits,
+        counter_signed=codec.counter_signed,
+        feedback_period_s=codec.feedback_cycle_s,
+        drop_prob=args.drop,
+        jitter_s=args.jitter,
+        seed=args.seed,
+    )
+    node = SimNode(
+        cfg,
+        params,
+        interface=args.interface or cfg.can.interface,
+        channel=args.channel or cfg.can.channel,
+        truth_log=args.truth_log,
+    )
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        return await node.run(stop)
+
+    sent = asyncio.run(main())
+    print(f"candrive sim: sent {sent} feedback frames")
+    return 0
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from candrive.replay import main as replay_main
 
@@ -62,6 +145,38 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate the config and DBC, print the role map")
     _common(p)
     p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("run", help="the daemon: odometry and go-to-pose on the bus")
+    _common(p)
+    p.add_argument("--channel", help="override can.channel")
+    p.add_argument("--interface", help="override can.interface")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("zero", help="send the zero command once (for ExecStopPost)")
+    _common(p)
+    p.add_argument("--channel", help="override can.channel")
+    p.add_argument("--interface", help="override can.interface")
+    p.set_defaults(func=cmd_zero)
+
+    p = sub.add_parser("sim", help="the plant simulator as a node on a bus")
+    _common(p)
+    p.add_argument("--channel", help="override can.channel")
+    p.add_argument("--interface", help="override can.interface")
+    p.add_argument("--truth-log", type=Path, metavar="FILE", help="write the true pose (CSV)")
+    p.add_argument("--latency", type=float, default=0.02, help="command latency, s (0.02)")
+    p.add_argument("--tau", type=float, default=0.02, help="wheel time constant, s (0.02)")
+    p.add_argument(
+        "--wheel-accel", type=float, default=3.0, help="wheel acceleration limit, m/s² (3.0)"
+    )
+    p.add_argument("--radius-error-left", type=float, default=0.0, help="e.g. 0.01 for +1 %%")
+    p.add_argument("--radius-error-right", type=float, default=0.0)
+    p.add_argument("--wheelbase-error", type=float, default=0.0)
+    p.add_argument("--slip", type=float, default=0.0, help="relative random slip per step")
+    p.add_argument("--counter-start", type=int, default=0, help="initial counter value")
+    p.add_argument("--drop", type=float, default=0.0, help="feedback drop probability")
+    p.add_argument("--jitter", type=float, default=0.0, help="timestamp jitter, ± s")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("replay", help="replay CAN logs into a trajectory")
     _common(p)

@@ -632,6 +632,10 @@ class ArticulatedOdometry:
         """The last measured joint angle."""
         return None if self._prev is None else self._prev[2]
 
+    def last_raw(self) -> tuple[int, int] | None:
+        """No counters on an articulated machine (the pose file stores none)."""
+        return None
+
     def speed_mps(self, speed_raw: int | float) -> float:
         return speed_raw * self._speed_scale + self._speed_offset
 

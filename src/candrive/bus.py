@@ -1,0 +1,117 @@
+"""The python-can adapter: open with kernel filters, non-blocking receive and send.
+
+Buses are opened with ``ignore_config=True`` so that no ``~/.canrc`` or environment
+variable changes a robot's behaviour.  Receive filters pass only our input IDs (the
+kernel applies them on socketcan; python-can applies them in software elsewhere); error
+frames still arrive for the bus-health state.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+from typing import Any
+
+import can
+
+from candrive.frames import OutFrame
+
+log = logging.getLogger(__name__)
+
+# Linux CAN error frame classes (linux/can/error.h)
+CAN_ERR_CRTL = 0x00000004
+CAN_ERR_BUSOFF = 0x00000040
+CAN_ERR_RESTARTED = 0x00000100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+
+LOST_ERRNOS = {errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF}
+NOBUFS_ERRNOS = {errno.ENOBUFS, errno.EAGAIN}
+
+
+def error_frame_health(msg: can.Message) -> str | None:
+    """'bus_off', 'error_passive', 'recovered' or None for a CAN error frame."""
+    cls = msg.arbitration_id
+    data = bytes(msg.data)
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off"
+    if cls & CAN_ERR_RESTARTED:
+        return "recovered"
+    if cls & CAN_ERR_CRTL and len(data) > 1:
+        if data[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            return "error_passive"
+        if data[1] & CAN_ERR_CRTL_ACTIVE:
+            return "recovered"
+    return None
+
+
+def input_filters(ids: frozenset[int]) -> list[dict[str, Any]]:
+    """Receive filters: our input IDs as standard frames, and as extended frames with the
+    same 29-bit value (so that such collisions are counted, not silently lost)."""
+    out: list[dict[str, Any]] = []
+    for i in sorted(ids):
+        out.append({"can_id": i, "can_mask": 0x7FF, "extended": False})
+        out.append({"can_id": i, "can_mask": 0x1FFFFFFF, "extended": True})
+    return out
+
+
+def passes_filters(msg: can.Message, ids: frozenset[int]) -> bool:
+    """The same filters in software; error frames always pass (as in the kernel, where
+    they have a filter of their own)."""
+    return bool(msg.is_error_frame) or msg.arbitration_id in ids
+
+
+def open_bus(
+    interface: str,
+    channel: str,
+    *,
+    bitrate: int | None = None,
+    filter_ids: frozenset[int] | None = None,
+) -> Any:
+    """Open a python-can bus, ignoring any user config.
+
+    On socketcan the receive filters are the kernel's.  Other interfaces get none here:
+    python-can's software filters would also drop error frames, so the daemon applies
+    :func:`passes_filters` itself before anything reaches the core.
+    """
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel, "ignore_config": True}
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    if filter_ids is not None and interface == "socketcan":
+        kwargs["can_filters"] = input_filters(filter_ids)
+    if interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    return can.Bus(**kwargs)
+
+
+def kernel_filtered(interface: str) -> bool:
+    return interface == "socketcan"
+
+
+def bus_fileno(bus: Any) -> int | None:
+    """The bus's file descriptor for ``loop.add_reader``, or None (virtual bus)."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError, ValueError):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
+def to_message(frame: OutFrame) -> can.Message:
+    return can.Message(
+        arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False, check=False
+    )
+
+
+def os_errno(exc: BaseException) -> int | None:
+    """The errno behind a python-can error, if any."""
+    code = getattr(exc, "error_code", None)
+    if isinstance(code, int):
+        return code
+    cause = exc.__cause__ or exc.__context__
+    if isinstance(cause, OSError):
+        return cause.errno
+    if isinstance(exc, OSError):
+        return exc.errno
+    return None

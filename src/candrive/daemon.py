@@ -1,0 +1,463 @@
+"""``candrive run``: the asyncio shell around the drive core.
+
+One ``asyncio.TaskGroup`` of named tasks, each doing I/O only; every decision belongs to
+the sans-IO :class:`~candrive.core.DriveCore`:
+
+* ``receive`` owns the bus: opens it (retrying with backoff while it is absent or lost),
+  reads frames with ``loop.add_reader`` where the bus has a file descriptor (socketcan)
+  or a reader thread where it has none (the ``virtual`` bus), and feeds the core;
+* ``tick`` calls ``core.tick(time.monotonic())`` at ``control.command_rate_hz``, hands
+  the frames to ``send`` with a deadline of one period, and pets the systemd watchdog,
+  so a hung loop is detected;
+* ``send`` writes frames without blocking; a frame past its deadline, or one the bus
+  cannot take now, is dropped and counted (SEND_DROPPED), never sent late; persistent
+  failure is a BUS_ERROR fault;
+* ``persist`` writes the pose atomically every ``state.interval_s``;
+* ``signals`` waits for SIGTERM or SIGINT.
+
+Every way out — a signal, a crash of any task — passes through the ``finally`` of
+:meth:`Daemon.run`, which sends the zero command three times one period apart, tells
+systemd STOPPING=1 and persists the pose.  ``ExecStopPost=candrive zero`` covers the rest
+(SIGKILL, the watchdog).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import can
+
+from candrive import state as state_file
+from candrive.bus import (
+    LOST_ERRNOS,
+    bus_fileno,
+    error_frame_health,
+    kernel_filtered,
+    open_bus,
+    os_errno,
+    passes_filters,
+    to_message,
+)
+from candrive.codec import Codec
+from candrive.config import Config
+from candrive.core import DriveCore
+from candrive.frames import OutFrame
+from candrive.kinematics import Pose
+from candrive.systemd import SdNotify, Throttle
+
+log = logging.getLogger(__name__)
+
+SEND_QUEUE = 64
+PERSISTENT_SEND_FAILURE_S = 0.5
+BACKOFF_MIN_S = 0.1
+BACKOFF_MAX_S = 5.0
+READ_BATCH = 512
+
+
+class _Stop(Exception):
+    """Raised inside the task group to end it (a stop was requested)."""
+
+
+class Daemon:
+    """The daemon for one config.  ``await Daemon(cfg).run()`` returns the exit code."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        interface: str | None = None,
+        channel: str | None = None,
+        notifier: SdNotify | None = None,
+        restore: bool | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.codec = Codec(cfg)
+        self.interface = interface or cfg.can.interface
+        self.channel = channel or cfg.can.channel
+        self.notify = notifier if notifier is not None else SdNotify()
+        self.restore = cfg.state.restore if restore is None else restore
+        self.core: DriveCore | None = None
+        self.bus: Any = None
+        self.bus_health = "closed"
+        self.period_s = 1.0 / cfg.control.command_rate_hz
+        self._queue: asyncio.Queue[tuple[float, OutFrame]] | None = None
+        self._lost: asyncio.Event | None = None
+        self._stop: asyncio.Event | None = None
+        self._send_fail_since: float | None = None
+        self._saved_counts: tuple[int, int] | None = None
+        self._counts_checked = False
+        self._throttle = Throttle(log)
+        self.started_at = time.monotonic()
+        self.ready_at: float | None = None
+        self.frames_received = 0
+        self.frames_filtered = 0
+        self._soft_filter = not kernel_filtered(self.interface)
+        self._filter_ids = self.codec.input_ids
+
+    # ------------------------------------------------------------------ lifecycle
+    def request_stop(self) -> None:
+        if self._stop is not None:
+            self._stop.set()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._queue = asyncio.Queue(SEND_QUEUE)
+        self._lost = asyncio.Event()
+        self._stop = asyncio.Event()
+        start = Pose(0.0, 0.0, 0.0)
+        if self.restore:
+            saved = state_file.load(self.cfg.state.file)
+            if saved is not None:
+                start = saved.pose
+                self._saved_counts = saved.counts
+                log.info(
+                    "restored pose x=%.3f y=%.3f theta=%.4f from %s",
+                    start.x,
+                    start.y,
+                    start.theta,
+                    self.cfg.state.file,
+                )
+        self.core = DriveCore(self.cfg, self.codec, start)
+        self._open()  # the first attempt, whether or not it succeeds
+        self.ready_at = time.monotonic()
+        self.notify.notify("READY=1", f"STATUS={self.status()}")
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, self.request_stop)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._receive_task(), name="receive")
+                tg.create_task(self._tick_task(), name="tick")
+                tg.create_task(self._send_task(), name="send")
+                tg.create_task(self._persist_task(), name="persist")
+                tg.create_task(self._signal_task(), name="signals")
+        except* _Stop:
+            pass
+        finally:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.remove_signal_handler(sig)
+            await self._safe_stop()
+        return 0
+
+    async def _signal_task(self) -> None:
+        assert self._stop is not None
+        await self._stop.wait()
+        log.info("stop requested")
+        raise _Stop
+
+    async def _safe_stop(self) -> None:
+        """Zero three times one period apart, STOPPING=1, persist, close the bus."""
+        core = self.core
+        if core is not None:
+            for k in range(3):
+                self._send_now(core.zero_command())
+                if k < 2:
+                    await asyncio.sleep(self.period_s)
+        self.notify.notify("STOPPING=1", f"STATUS=stopping; {self.status()}")
+        if core is not None:
+            try:
+                state_file.save(self.cfg.state.file, core.pose, core.ingest.odometry.last_raw())
+            except OSError as e:
+                log.error("cannot persist the pose to %s: %s", self.cfg.state.file, e)
+        self._close()
+
+    def _send_now(self, frames: list[OutFrame]) -> None:
+        if self.bus is None:
+            return
+        for f in frames:
+            try:
+                self.bus.send(to_message(f), timeout=0)
+            except (can.CanError, OSError, ValueError) as e:
+                log.warning("zero command not sent: %s", e)
+
+    # ------------------------------------------------------------------ the bus
+    def _open(self) -> bool:
+        try:
+            self.bus = open_bus(
+                self.interface,
+                self.channel,
+                bitrate=self.cfg.can.bitrate,
+                filter_ids=self.codec.input_ids,
+            )
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            self.bus = None
+            new = "absent"
+            if self.bus_health != new:
+                log.error("bus %s/%s unavailable: %s; retrying", self.interface, self.channel, e)
+            self.bus_health = new
+            return False
+        if self.bus_health not in ("closed", "open"):
+            log.info("bus %s/%s open again", self.interface, self.channel)
+        self.bus_health = "open"
+        return True
+
+    def _close(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+
+    def _bus_lost(self, why: BaseException | str) -> None:
+        now = time.monotonic()
+        if self.bus_health == "open":
+            log.error("bus %s/%s lost: %s", self.interface, self.channel, why)
+        self.bus_health = "lost"
+        assert self.core is not None and self._lost is not None
+        self.core.bus_error(now, True)
+        self._lost.set()
+
+    async def _receive_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        assert self._lost is not None and self.core is not None
+        backoff = BACKOFF_MIN_S
+        while True:
+            if self.bus is None and not self._open():
+                self.core.bus_error(time.monotonic(), True)
+                await asyncio.sleep(backoff)
+                backoff = min(backoff * 2, BACKOFF_MAX_S)
+                continue
+            backoff = BACKOFF_MIN_S
+            self._lost.clear()
+            bus = self.bus
+            fd = bus_fileno(bus)
+            stop_reader = threading.Event()
+            thread: threading.Thread | None = None
+            if fd is not None:
+                loop.add_reader(fd, self._on_readable, bus)
+            else:
+                inbox: deque[tuple[Any, float]] = deque(maxlen=65536)
+                thread = threading.Thread(
+                    target=self._reader_thread,
+                    args=(bus, loop, inbox, stop_reader),
+                    name="candrive-rx",
+                    daemon=True,
+                )
+                thread.start()
+            try:
+                await self._lost.wait()
+            finally:
+                if fd is not None:
+                    with contextlib.suppress(Exception):
+                        loop.remove_reader(fd)
+                stop_reader.set()
+                if thread is not None:
+                    await asyncio.to_thread(thread.join, 1.0)
+            self._close()
+            await asyncio.sleep(backoff)
+
+    def _on_readable(self, bus: Any) -> None:
+        """Called by the loop when the socket is readable: drain what is there."""
+        for _ in range(READ_BATCH):
+            try:
+                msg = bus.recv(timeout=0)
+            except (can.CanError, OSError, ValueError) as e:
+                self._bus_lost(e)
+                return
+            if msg is None:
+                return
+            self._handle(msg, time.monotonic())
+
+    def _reader_thread(
+        self,
+        bus: Any,
+        loop: asyncio.AbstractEventLoop,
+        inbox: deque[tuple[Any, float]],
+        stop: threading.Event,
+    ) -> None:
+        """The fallback for buses without a file descriptor (python-can's virtual bus)."""
+        while not stop.is_set():
+            try:
+                msg = bus.recv(timeout=0.05)
+            except Exception as e:  # closed under us, or broken: report it to the loop
+                if not stop.is_set():
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(self._bus_lost, e)
+                return
+            if msg is None:
+                continue
+            was_empty = not inbox
+            inbox.append((msg, time.monotonic()))
+            if was_empty:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self._drain, inbox)
+
+    def _drain(self, inbox: deque[tuple[Any, float]]) -> None:
+        while inbox:
+            msg, now = inbox.popleft()
+            self._handle(msg, now)
+
+    def _handle(self, msg: Any, now: float) -> None:
+        core = self.core
+        assert core is not None
+        if self._soft_filter and not passes_filters(msg, self._filter_ids):
+            self.frames_filtered += 1
+            return
+        self.frames_received += 1
+        if msg.is_error_frame:
+            health = error_frame_health(msg)
+            if health == "bus_off":
+                self._throttle("busoff", logging.ERROR, "bus-off reported by the controller")
+                core.bus_error(now, True)
+            elif health == "error_passive":
+                self._throttle("passive", logging.WARNING, "CAN controller error-passive")
+                core.error_passive(now)
+            elif health == "recovered":
+                core.bus_error(now, False)
+        ts = msg.timestamp
+        t_us = round(ts * 1e6) if ts is not None and math.isfinite(ts) else round(now * 1e6)
+        core.receive(msg, t_us, now)
+
+    # ------------------------------------------------------------------ tick and send
+    async def _tick_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        core = self.core
+        q = self._queue
+        assert core is not None and q is not None
+        wd = self.notify.watchdog_interval_s
+        last_wd = -math.inf
+        last_status = -math.inf
+        nxt = loop.time()
+        while True:
+            now = time.monotonic()
+            frames = core.tick(now)
+            deadline = now + self.period_s
+            for f in frames:
+                try:
+                    q.put_nowait((deadline, f))
+                except asyncio.QueueFull:
+                    core.send_dropped(now)
+            if wd is not None and now - last_wd >= wd:
+                self.notify.notify("WATCHDOG=1")
+                last_wd = now
+            if now - last_status >= 1.0:
+                self.notify.notify(f"STATUS={self.status()}")
+                last_status = now
+                self._check_counts()
+            nxt += self.period_s
+            delay = nxt - loop.time()
+            if delay < 0:  # we fell behind: skip the missed ticks, never burst
+                nxt = loop.time()
+                delay = 0.0
+            await asyncio.sleep(delay)
+
+    async def _send_task(self) -> None:
+        q = self._queue
+        core = self.core
+        assert q is not None and core is not None
+        while True:
+            deadline, frame = await q.get()
+            now = time.monotonic()
+            if now > deadline or self.bus is None:
+                core.send_dropped(now)  # late, or nowhere to send: never sent late
+                continue
+            try:
+                self.bus.send(to_message(frame), timeout=0)
+            except (can.CanError, OSError, ValueError) as e:
+                code = os_errno(e)
+                if code in LOST_ERRNOS or self.bus is None:
+                    self._bus_lost(e)
+                    continue
+                core.send_dropped(now)
+                self._throttle("send", logging.WARNING, "send failed: %s", e)
+                if self._send_fail_since is None:
+                    self._send_fail_since = now
+                elif now - self._send_fail_since > PERSISTENT_SEND_FAILURE_S:
+                    core.bus_error(now, True)
+                continue
+            if self._send_fail_since is not None:
+                self._send_fail_since = None
+                if self.bus_health == "open":
+                    core.bus_error(now, False)
+
+    async def _persist_task(self) -> None:
+        loop = asyncio.get_running_loop()
+        core = self.core
+        assert core is not None
+        while True:
+            await asyncio.sleep(self.cfg.state.interval_s)
+            if not core.has_feedback:
+                continue
+            pose = core.pose
+            counts = core.ingest.odometry.last_raw()
+            try:
+                await loop.run_in_executor(None, state_file.save, self.cfg.state.file, pose, counts)
+            except OSError as e:
+                self._throttle(
+                    "persist",
+                    logging.ERROR,
+                    "cannot persist the pose to %s: %s",
+                    self.cfg.state.file,
+                    e,
+                )
+
+    def _check_counts(self) -> None:
+        core = self.core
+        if self._counts_checked or core is None or not core.has_feedback:
+            return
+        self._counts_checked = True
+        if self._saved_counts is None:
+            return
+        now_counts = core.ingest.odometry.last_raw()
+        if now_counts is not None and now_counts != self._saved_counts:
+            log.warning(
+                "the counters read %s, the saved pose was at %s: the drive may have "
+                "been power-cycled or moved while candrive was down",
+                now_counts,
+                self._saved_counts,
+            )
+
+    def status(self) -> str:
+        core = self.core
+        bus = f"bus {self.interface}/{self.channel} {self.bus_health}"
+        if self.bus_health == "absent":
+            bus += " (retrying)"
+        if core is None:
+            return f"starting; {bus}"
+        return f"{core.status_line(time.monotonic())}; {bus}"
+
+
+async def zero_once(cfg: Config, interface: str | None, channel: str | None) -> int:
+    """``candrive zero``: send the zero command once (for ExecStopPost)."""
+    codec = Codec(cfg)
+    try:
+        bus = open_bus(
+            interface or cfg.can.interface,
+            channel or cfg.can.channel,
+            bitrate=cfg.can.bitrate,
+            filter_ids=codec.feedback_ids,
+        )
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        log.error("bus unavailable: %s", e)
+        return 1
+    try:
+        frames = codec.encode_zero()
+        if frames is None:
+            # articulated, no HOLD value: hold the joint at its measured angle
+            deadline = time.monotonic() + 0.5
+            while frames is None and time.monotonic() < deadline:
+                msg = bus.recv(timeout=0.05)
+                if msg is None:
+                    continue
+                cls, payload = codec.classify(msg)
+                if cls.value == "feedback":
+                    frames = codec.encode_zero(payload[1])
+            if frames is None:
+                log.error("no HOLD value and no joint feedback: cannot form a zero command")
+                return 1
+        for f in frames:
+            bus.send(to_message(f), timeout=0.05)
+        return 0
+    except (can.CanError, OSError) as e:
+        log.error("zero command not sent: %s", e)
+        return 1
+    finally:
+        bus.shutdown()

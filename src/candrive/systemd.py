@@ -1,0 +1,123 @@
+"""systemd integration in the stdlib: sd_notify, the watchdog, journald-friendly logs.
+
+``sd_notify`` writes datagrams to ``$NOTIFY_SOCKET`` (a path, or an abstract socket
+written ``@name``).  The watchdog interval is half of ``$WATCHDOG_USEC``, and only when
+``$WATCHDOG_PID`` is unset or names this process.  When ``$JOURNAL_STREAM`` matches
+stderr (device:inode), log lines carry a ``<N>`` syslog-priority prefix and no
+timestamp (journald adds its own); otherwise a human format is used.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import sys
+import time
+from collections.abc import Mapping
+
+
+class SdNotify:
+    """A tiny sd_notify client; silently inert when ``NOTIFY_SOCKET`` is unset."""
+
+    def __init__(self, env: Mapping[str, str] | None = None) -> None:
+        env = os.environ if env is None else env
+        addr = env.get("NOTIFY_SOCKET", "")
+        self.address: str | None = None
+        self._sock: socket.socket | None = None
+        if addr:
+            self.address = "\0" + addr[1:] if addr.startswith("@") else addr
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        usec = env.get("WATCHDOG_USEC", "")
+        pid = env.get("WATCHDOG_PID", "")
+        self.watchdog_interval_s: float | None = None
+        try:
+            if usec and (not pid or int(pid) == os.getpid()):
+                self.watchdog_interval_s = int(usec) / 2e6
+        except ValueError:
+            self.watchdog_interval_s = None
+
+    @property
+    def enabled(self) -> bool:
+        return self._sock is not None
+
+    def notify(self, *fields: str) -> bool:
+        """Send ``KEY=VALUE`` fields in one datagram; False when it could not be sent."""
+        if self._sock is None or self.address is None:
+            return False
+        try:
+            self._sock.sendto("\n".join(fields).encode(), self.address)
+            return True
+        except OSError:
+            return False
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+def journal_stream_is_stderr(env: Mapping[str, str] | None = None) -> bool:
+    env = os.environ if env is None else env
+    js = env.get("JOURNAL_STREAM", "")
+    if not js:
+        return False
+    try:
+        dev, ino = (int(v) for v in js.split(":"))
+        st = os.fstat(sys.stderr.fileno())
+    except (ValueError, OSError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+_PRIORITY = {
+    logging.DEBUG: 7,
+    logging.INFO: 6,
+    logging.WARNING: 4,
+    logging.ERROR: 3,
+    logging.CRITICAL: 2,
+}
+
+
+class JournalFormatter(logging.Formatter):
+    """``<N>message``: journald reads the priority; it adds the timestamp itself."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        prio = _PRIORITY.get(record.levelno, 6)
+        text = super().format(record)
+        return "\n".join(f"<{prio}>{line}" for line in text.splitlines())
+
+
+def setup_logging(verbose: int, env: Mapping[str, str] | None = None) -> None:
+    level = logging.INFO if verbose == 0 else logging.DEBUG
+    handler = logging.StreamHandler(sys.stderr)
+    if journal_stream_is_stderr(env):
+        handler.setFormatter(JournalFormatter("%(name)s: %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+
+
+class Throttle:
+    """Log something that can repeat at bus rate at most once per ``interval_s`` per key,
+    with the number of occurrences aggregated into the next line."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0) -> None:
+        self.log = logger
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._count: dict[str, int] = {}
+
+    def __call__(self, key: str, level: int, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        n = self._count.get(key, 0) + 1
+        last = self._last.get(key)
+        if last is not None and now - last < self.interval_s:
+            self._count[key] = n
+            return
+        self._last[key] = now
+        self._count[key] = 0
+        suffix = f" ({n} times in the last {self.interval_s:g} s)" if n > 1 else ""
+        self.log.log(level, msg + suffix, *args)

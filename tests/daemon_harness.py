@@ -1,0 +1,134 @@
+"""Run the real asyncio daemon and the plant node on python-can's virtual bus."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import time
+import uuid
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from candrive.bus import to_message
+from candrive.codec import Codec
+from candrive.config import Config, load_config
+from candrive.daemon import Daemon
+from candrive.frames import Command, OutFrame
+from candrive.plant import DiffPlantParams
+from candrive.simnode import SimNode
+from candrive.systemd import SdNotify
+from tests.conftest import ROOT
+
+PLANT = DiffPlantParams(
+    latency_s=0.02, tau_s=0.02, max_wheel_accel_mps2=3.0, counter_start=2**31 - 3000, seed=1
+)
+
+
+def daemon_config(tmp: Path, **control: Any) -> Config:
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    cfg = dataclasses.replace(
+        cfg, state=dataclasses.replace(cfg.state, file=tmp / "pose.json", interval_s=0.2)
+    )
+    if control:
+        cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, **control))
+    return cfg
+
+
+@dataclass
+class Host:
+    """A host on the bus: sends goals and commands, records what it sees."""
+
+    bus: Any
+    codec: Codec
+    seen: list[tuple[float, can.Message]] = field(default_factory=list)
+
+    def send(self, frames: list[OutFrame]) -> float:
+        t = time.monotonic()
+        for f in frames:
+            self.bus.send(to_message(f))
+        return t
+
+    def goal(self, x: float, y: float, th: float) -> float:
+        return self.send(self.codec.encode_goal(x, y, th))
+
+    def control(self, cmd: Command) -> float:
+        return self.send(self.codec.encode_control(cmd))
+
+    def poll(self) -> None:
+        while True:
+            m = self.bus.recv(timeout=0)
+            if m is None:
+                return
+            self.seen.append((time.monotonic(), m))
+
+    def frames(self, fid: int, since: float = 0.0) -> list[tuple[float, can.Message]]:
+        return [(t, m) for t, m in self.seen if m.arbitration_id == fid and t >= since]
+
+    def status(self) -> dict[str, int]:
+        st = self.frames(0x181)
+        assert st, "no DRIVE_STATUS seen"
+        d = self.codec.db.get_message_by_frame_id(0x181).decode(
+            st[-1][1].data, decode_choices=False
+        )
+        return {k: int(v) for k, v in d.items()}
+
+    def zero_after(self, t: float) -> float | None:
+        for tt, m in self.frames(0x200, t):
+            if bytes(m.data[:4]) == bytes(4):
+                return tt
+        return None
+
+
+@contextlib.asynccontextmanager
+async def running(
+    cfg: Config,
+    *,
+    plant: DiffPlantParams = PLANT,
+    notifier: SdNotify | None = None,
+    sim: bool = True,
+) -> AsyncIterator[tuple[Daemon, SimNode, Host]]:
+    channel = f"candrive-test-{uuid.uuid4().hex[:8]}"
+    daemon = Daemon(cfg, interface="virtual", channel=channel, notifier=notifier or SdNotify({}))
+    node = SimNode(cfg, plant, interface="virtual", channel=channel)
+    host = Host(can.Bus(interface="virtual", channel=channel, ignore_config=True), Codec(cfg))
+    stop_sim = asyncio.Event()
+    d_task = asyncio.create_task(daemon.run(), name="daemon")
+    s_task = asyncio.create_task(node.run(stop_sim), name="sim") if sim else None
+
+    async def poller() -> None:
+        while True:
+            host.poll()
+            await asyncio.sleep(0.002)
+
+    p_task = asyncio.create_task(poller(), name="host")
+    try:
+        await asyncio.sleep(0.3)
+        yield daemon, node, host
+    finally:
+        daemon.request_stop()
+        with contextlib.suppress(asyncio.CancelledError):
+            rc = await asyncio.wait_for(d_task, 5.0)
+            assert rc == 0
+        await asyncio.sleep(0.05)
+        host.poll()
+        stop_sim.set()
+        if s_task is not None:
+            await asyncio.wait_for(s_task, 5.0)
+        p_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await p_task
+        host.bus.shutdown()
+
+
+async def wait_for(pred: Any, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        await asyncio.sleep(0.01)
+    return bool(pred())

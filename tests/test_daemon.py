@@ -1,0 +1,232 @@
+"""The asyncio daemon end to end on python-can's virtual bus, with the plant node."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import os
+import socket
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from candrive.control.goto_pose import Fault, State
+from candrive.frames import Command
+from candrive.systemd import SdNotify
+from tests.daemon_harness import daemon_config, running, wait_for
+
+PERIOD = 0.02
+
+
+def arun(coro):  # type: ignore[no-untyped-def]
+    return asyncio.run(asyncio.wait_for(coro, 60), debug=False)
+
+
+def test_goal_is_reached_and_outputs_at_their_rates(tmp_path: Path) -> None:
+    async def body() -> None:
+        async with running(daemon_config(tmp_path)) as (daemon, _node, host):
+            t0 = host.goal(1.0, 0.5, 1.0)
+            assert await wait_for(lambda: daemon.core.ctl.goals_reached == 1, 30)
+            t1 = time.monotonic()
+            assert await wait_for(lambda: host.status()["State"] == State.ARRIVED, 0.5)
+            assert host.status()["GoalsReached"] == 1
+            span = t1 - t0
+            for fid, cycle in ((0x180, 0.02), (0x182, 0.02), (0x181, 0.1), (0x200, 0.02)):
+                n = len([1 for t, _ in host.frames(fid) if t0 <= t <= t1])
+                assert n == pytest.approx(span / cycle, rel=0.2), (hex(fid), n, span / cycle)
+            p = daemon.core.pose
+            assert abs(p.x - 1.0) < 0.011 and abs(p.y - 0.5) < 0.011
+
+    arun(body())
+
+
+def test_fault_and_deceleration_paths(tmp_path: Path) -> None:
+    async def body() -> None:
+        async with running(daemon_config(tmp_path)) as (daemon, node, host):
+            # goal before the first feedback is covered below; here feedback flows
+            host.goal(3.0, 0.0, 0.0)
+            assert await wait_for(
+                lambda: daemon.core.state is State.DRIVE and daemon.core.ctl.v > 0.25, 10
+            )
+            # ESTOP: zero within 2 command periods
+            t = host.control(Command.ESTOP)
+            await asyncio.sleep(0.3)
+            z = host.zero_after(t)
+            assert z is not None and z - t <= 2 * PERIOD + 0.02
+            assert daemon.core.faults & Fault.ESTOP
+            assert all(bytes(m.data[:4]) == bytes(4) for tt, m in host.frames(0x200, z))
+            # CLEAR_FAULT: IDLE; a new goal drives again
+            host.control(Command.CLEAR_FAULT)
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 2)
+            host.goal(-2.0, 0.0, 0.0)
+            assert await wait_for(
+                lambda: daemon.core.state is State.DRIVE and abs(daemon.core.ctl.v) > 0.25, 20
+            )
+            # CANCEL: decelerate, zero within v/a + 2 periods
+            v0 = abs(daemon.core.ctl.v)
+            t = host.control(Command.CANCEL)
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 3)
+            z = host.zero_after(t)
+            assert z is not None and z - t <= v0 / 0.5 + 2 * PERIOD + 0.03
+            # SET_POSE during a drive: STOPPING → IDLE, the pose replaced
+            host.goal(2.0, 2.0, 0.0)
+            assert await wait_for(
+                lambda: daemon.core.state is State.DRIVE and daemon.core.ctl.v > 0.2, 15
+            )
+            v0 = daemon.core.ctl.v
+            t = host.send(host.codec.encode_set_pose(5.0, 5.0, 0.0))
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 3)
+            z = host.zero_after(t)
+            assert z is not None and z - t <= v0 / 0.5 + 2 * PERIOD + 0.03
+            assert abs(daemon.core.pose.x - 5.0) < 0.2
+            # stale feedback: the plant stops reporting; zero by the deadline + 2 periods
+            host.goal(6.0, 5.0, 0.0)
+            assert await wait_for(
+                lambda: daemon.core.state is State.DRIVE and daemon.core.ctl.v > 0.2, 15
+            )
+            node.feedback_enabled = False
+            t_cut = time.monotonic()
+            await asyncio.sleep(0.6)
+            assert daemon.core.faults & Fault.STALE_FEEDBACK
+            z = host.zero_after(t_cut)
+            assert z is not None and z - t_cut <= daemon.core.timeout_s + 2 * PERIOD + 0.03
+            host.control(Command.CLEAR_FAULT)  # cause present: stays in FAULT
+            await asyncio.sleep(0.1)
+            assert daemon.core.state is State.FAULT
+            node.feedback_enabled = True
+            await asyncio.sleep(0.2)
+            host.control(Command.CLEAR_FAULT)
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 2)
+
+    arun(body())
+
+
+def test_goal_before_first_feedback_is_refused(tmp_path: Path) -> None:
+    async def body() -> None:
+        async with running(daemon_config(tmp_path), sim=False) as (daemon, _node, host):
+            host.goal(1.0, 0.0, 0.0)
+            await asyncio.sleep(0.3)
+            assert daemon.core.counters.goals_refused == 1
+            assert daemon.core.state is State.IDLE
+            cmds = host.frames(0x200)
+            assert cmds and all(bytes(m.data[:4]) == bytes(4) for _, m in cmds)
+            assert host.status()["Warnings"] & 1  # NO_FEEDBACK_YET
+
+    arun(body())
+
+
+def test_sigterm_path_zero_three_times_and_persist(tmp_path: Path) -> None:
+    cfg = daemon_config(tmp_path)
+
+    async def body() -> None:
+        async with running(cfg) as (daemon, _node, host):
+            host.goal(5.0, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.ctl.v > 0.25, 10)
+            t_stop = time.monotonic()
+            daemon.request_stop()
+            await asyncio.sleep(0.2)
+            after = host.frames(0x200, t_stop)
+            zeros = [t for t, m in after if bytes(m.data[:4]) == bytes(4)]
+            assert len(zeros) >= 3
+            assert all(bytes(m.data[:4]) == bytes(4) for t, m in after if t >= zeros[0])
+            saved = json.loads(cfg.state.file.read_text())
+            assert abs(saved["x"] - daemon.core.pose.x) < 1e-9
+
+    arun(body())
+
+
+@pytest.mark.parametrize("abstract", [False, True])
+def test_sd_notify_sequence(tmp_path: Path, abstract: bool) -> None:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    if abstract:
+        name = f"candrive-test-{uuid.uuid4().hex}"
+        sock.bind("\0" + name)
+        addr = "@" + name
+    else:
+        addr = str(tmp_path / "notify.sock")
+        sock.bind(addr)
+    sock.setblocking(False)
+    env = {"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": str(os.getpid())}
+    got: list[tuple[float, str]] = []
+
+    async def body() -> None:
+        async def drain() -> None:
+            while True:
+                try:
+                    while True:
+                        got.append((time.monotonic(), sock.recv(4096).decode()))
+                except BlockingIOError:
+                    pass
+                await asyncio.sleep(0.005)
+
+        d = asyncio.create_task(drain())
+        async with running(daemon_config(tmp_path), notifier=SdNotify(env)):
+            await asyncio.sleep(1.5)
+        await asyncio.sleep(0.1)
+        d.cancel()
+
+    arun(body())
+    sock.close()
+    texts = [m for _, m in got]
+    assert texts[0].startswith("READY=1")
+    wd = [t for t, m in got if m == "WATCHDOG=1"]
+    assert len(wd) >= 10
+    gaps = [b - a for a, b in itertools.pairwise(wd)]
+    assert max(gaps) < 0.2 and min(gaps) > 0.05  # every half of WATCHDOG_USEC
+    assert any(m.startswith("STATUS=") for m in texts[1:])
+    assert texts[-1].startswith("STOPPING=1")
+    assert all(not m.startswith("STOPPING") for m in texts[:-1])
+
+
+def test_watchdog_pid_mismatch_disables_it() -> None:
+    n = SdNotify({"NOTIFY_SOCKET": "/nonexistent", "WATCHDOG_USEC": "1000000", "WATCHDOG_PID": "1"})
+    assert n.watchdog_interval_s is None
+    assert SdNotify({"WATCHDOG_USEC": "1000000"}).watchdog_interval_s == 0.5
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        "",
+        "{",
+        "garbage\x00",
+        '{"version": 1, "x": 1}',
+        '{"version": 1, "x": "nan", "y": 0, "theta": 0}',
+    ],
+)
+def test_corrupt_state_file_does_not_stop_the_daemon(tmp_path: Path, content: str) -> None:
+    cfg = daemon_config(tmp_path)
+    cfg.state.file.write_text(content)
+
+    async def body() -> None:
+        async with running(cfg) as (daemon, _node, host):
+            assert daemon.core.pose.x == 0.0
+            host.goal(0.3, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.ctl.goals_reached == 1, 20)
+
+    arun(body())
+    assert list(tmp_path.glob("pose.json.corrupt-*"))
+
+
+def test_bus_closing_under_the_daemon(tmp_path: Path) -> None:
+    async def body() -> None:
+        async with running(daemon_config(tmp_path)) as (daemon, _node, host):
+            host.goal(2.0, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.ctl.v > 0.2, 10)
+            daemon.bus.shutdown()  # closed under it
+            assert await wait_for(lambda: daemon.core.faults & Fault.BUS_ERROR, 2)
+            assert await wait_for(lambda: daemon.bus_health == "open", 3)
+            # it reopened, receives again, and sends only zero until CLEAR_FAULT
+            t = time.monotonic()
+            await asyncio.sleep(0.3)
+            cmds = host.frames(0x200, t)
+            assert cmds and all(bytes(m.data[:4]) == bytes(4) for _, m in cmds)
+            host.control(Command.CLEAR_FAULT)
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 2)
+            host.goal(0.0, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.ctl.goals_reached >= 1, 20)
+
+    arun(body())
