@@ -230,3 +230,212 @@ def test_bus_closing_under_the_daemon(tmp_path: Path) -> None:
             assert await wait_for(lambda: daemon.core.ctl.goals_reached >= 1, 20)
 
     arun(body())
+
+
+def test_sigkill_then_restore(tmp_path: Path) -> None:
+    """Killed with SIGKILL after ≥ 3 m of driving; the restart restores the saved pose."""
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    state = tmp_path / "pose.json"
+    out = tmp_path / "last_pose.txt"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen(
+        [sys.executable, "-m", "tests.proc_drive", "--state", str(state), "--pose-out", str(out)],
+        cwd=ROOT,
+        env=env,
+    )
+    try:
+        end = time.monotonic() + 40
+        x = 0.0
+        while time.monotonic() < end:
+            time.sleep(0.05)
+            if out.exists():
+                try:
+                    x = float(out.read_text().split(",")[0])
+                except (ValueError, IndexError):
+                    continue
+                if x >= 3.0:
+                    break
+        assert x >= 3.0, "did not drive 3 m"
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    last = [float(v) for v in out.read_text().split(",")]
+    rep = tmp_path / "restored.txt"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tests.proc_drive",
+            "--state",
+            str(state),
+            "--pose-out",
+            str(rep),
+            "--report",
+        ],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=30,
+    )
+    restored = [float(v) for v in rep.read_text().split(",")]
+    bound = 1.0 * (1.0 + 0.5)  # max_wheel_speed_mps × (state.interval_s + 0.5 s)
+    err = ((restored[0] - last[0]) ** 2 + (restored[1] - last[1]) ** 2) ** 0.5
+    assert err <= bound, (restored, last)
+    assert restored[0] > 1.0  # without persistence it would start at the origin
+
+
+def test_fault_injection(tmp_path: Path) -> None:
+    """10,000 frames of every rejected class among good feedback; ignored classes filtered."""
+    import random
+
+    import can
+
+    from candrive.codec import Codec
+    from candrive.config import load_config
+    from candrive.odometry import DiffGeometry, DiffOdometry
+    from tests.conftest import ROOT, to_raw
+
+    cfg = daemon_config(tmp_path)
+    codec = Codec(load_config(ROOT / "config" / "diffdrive.yaml"))
+    rng = random.Random(42)
+    n_each = 10_000
+    classes = [
+        "empty",
+        "wrong_dlc",
+        "out_of_range",
+        "non_monotonic",
+        "glitch",
+        "remote",
+        "fd_unexpected",
+        "extended_collision",
+    ]
+    plan = [c for c in classes for _ in range(n_each)]
+    rng.shuffle(plan)
+
+    async def body() -> None:
+        async with running(cfg, sim=False) as (daemon, _node, host):
+            cl = cr = 2**31 - 1_000_000
+            expect = DiffOdometry(
+                DiffGeometry(0.4, 1e-4, 1.0), cycle_us=10_000, feedback_timeout_us=200_000
+            )
+            t_fake = 0
+            last_good = None
+
+            def good() -> can.Message:
+                nonlocal cl, cr, t_fake, last_good
+                cl += rng.randrange(20, 60)
+                cr += rng.randrange(20, 60)
+                t_fake += 10_000
+                expect.feed(t_fake, to_raw(cl, 32, True), to_raw(cr, 32, True))
+                f = codec.encode_counts(to_raw(cl, 32, True), to_raw(cr, 32, True))[0]
+                last_good = f.data
+                return can.Message(arbitration_id=0x100, is_extended_id=False, data=f.data)
+
+            def bad(kind: str) -> can.Message | None:
+                if kind == "empty":
+                    return can.Message(arbitration_id=0x100, is_extended_id=False, data=b"")
+                if kind == "wrong_dlc":
+                    return can.Message(
+                        arbitration_id=0x100, is_extended_id=False, data=bytes(rng.randrange(1, 8))
+                    )
+                if kind == "out_of_range":
+                    return can.Message(
+                        arbitration_id=0x301,
+                        is_extended_id=False,
+                        data=bytes([rng.randrange(5, 256)]),
+                    )
+                if kind == "glitch":
+                    data = codec.encode_counts(
+                        to_raw(cl + rng.randrange(10**6, 10**9), 32, True), to_raw(cr, 32, True)
+                    )[0].data
+                    return can.Message(arbitration_id=0x100, is_extended_id=False, data=data)
+                if kind == "remote":
+                    return can.Message(
+                        arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8
+                    )
+                if kind == "fd_unexpected":
+                    return can.Message(
+                        arbitration_id=0x100, is_extended_id=False, is_fd=True, data=bytes(16)
+                    )
+                if kind == "extended_collision":
+                    return can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(8))
+                return None  # non_monotonic: injected below, with an old timestamp
+
+            sent = 0
+            ignored = 0
+            for k, kind in enumerate(plan):
+                host.bus.send(good())
+                m = bad(kind)
+                if m is None:
+                    # the virtual bus stamps frames itself, so time going backwards is fed
+                    # to the daemon's own receive handler with an old timestamp
+                    old = can.Message(
+                        arbitration_id=0x100, is_extended_id=False, data=last_good, timestamp=1.0
+                    )
+                    await asyncio.sleep(0)
+                    await wait_for(
+                        lambda: daemon.frames_received + daemon.frames_filtered >= sent + 1, 2
+                    )
+                    daemon._handle(old, time.monotonic())
+                else:
+                    host.bus.send(m)
+                sent += 2 if m is not None else 1
+                if k % 7 == 0:  # ignored classes: other ECUs and our own outputs
+                    host.bus.send(
+                        can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8))
+                    )
+                    host.bus.send(
+                        can.Message(arbitration_id=0x180, is_extended_id=False, data=bytes(8))
+                    )
+                    ignored += 2
+                    sent += 2
+                if k % 200 == 0:
+                    await asyncio.sleep(0.001)
+            assert await wait_for(
+                lambda: daemon.frames_received + daemon.frames_filtered >= sent + n_each - 0, 30
+            )
+            await asyncio.sleep(0.2)
+            frames = daemon.core.ingest.frames.as_dict()
+            for c in classes:
+                assert frames[c] == n_each, (c, frames[c])
+            assert frames["feedback"] == len(plan)
+            assert frames["unknown_id"] == 0 and frames["own_output"] == 0
+            assert daemon.frames_filtered == ignored
+            p = daemon.core.pose
+            assert (p.x, p.y, p.theta) == tuple(expect.pose)
+            assert daemon.core.ingest.frames.rejected == 8 * n_each
+
+    asyncio.run(asyncio.wait_for(body(), 180))
+
+
+def test_send_failures_become_a_bus_error(tmp_path: Path) -> None:
+    import errno
+
+    import can
+
+    async def body() -> None:
+        async with running(daemon_config(tmp_path)) as (daemon, _node, host):
+            real_send = daemon.bus.send
+
+            def failing(msg: can.Message, timeout: float | None = None) -> None:
+                raise can.CanOperationError("No buffer space available", errno.ENOBUFS)
+
+            daemon.bus.send = failing
+            await asyncio.sleep(0.25)
+            assert daemon.core.counters.send_dropped > 5  # counted, SEND_DROPPED
+            assert not daemon.core.faults
+            await asyncio.sleep(0.6)  # persistent: a BUS_ERROR fault
+            assert daemon.core.faults & Fault.BUS_ERROR
+            daemon.bus.send = real_send
+            await asyncio.sleep(0.2)
+            host.control(Command.CLEAR_FAULT)
+            assert await wait_for(lambda: daemon.core.state is State.IDLE, 2)
+
+    arun(body())

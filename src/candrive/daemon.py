@@ -60,6 +60,7 @@ PERSISTENT_SEND_FAILURE_S = 0.5
 BACKOFF_MIN_S = 0.1
 BACKOFF_MAX_S = 5.0
 READ_BATCH = 512
+RX_INBOX = 4096  # frames waiting for the loop (reader-thread fallback only)
 
 
 class _Stop(Exception):
@@ -99,6 +100,7 @@ class Daemon:
         self.ready_at: float | None = None
         self.frames_received = 0
         self.frames_filtered = 0
+        self.rx_backpressure = 0
         self._soft_filter = not kernel_filtered(self.interface)
         self._filter_ids = self.codec.input_ids
 
@@ -234,7 +236,7 @@ class Daemon:
             if fd is not None:
                 loop.add_reader(fd, self._on_readable, bus)
             else:
-                inbox: deque[tuple[Any, float]] = deque(maxlen=65536)
+                inbox: deque[tuple[Any, float]] = deque()
                 thread = threading.Thread(
                     target=self._reader_thread,
                     args=(bus, loop, inbox, stop_reader),
@@ -284,6 +286,11 @@ class Daemon:
                 return
             if msg is None:
                 continue
+            while len(inbox) >= RX_INBOX and not stop.is_set():
+                # the loop is behind: stop reading (backpressure; the bus buffers, and a
+                # real socket's overflow is the kernel's to count) rather than drop here
+                self.rx_backpressure += 1
+                time.sleep(0.001)
             was_empty = not inbox
             inbox.append((msg, time.monotonic()))
             if was_empty:

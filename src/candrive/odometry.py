@@ -224,6 +224,8 @@ class DiffOdometry:
         self._last_update_t: int | None = None
         self._lim_dt = -1
         self._lim = 0
+        self._modulus = 1 << geometry.counter_bits
+        self._half_modulus = 1 << (geometry.counter_bits - 1)
         # one-message gate state
         self._base: tuple[int, int, int] | None = None  # (t_us, raw_l, raw_r)
         self._cand: tuple[int, int, int] | None = None
@@ -290,7 +292,12 @@ class DiffOdometry:
 
     # ------------------------------------------------------------------ integration
     def _emit(self, t_us: int, n_l: int, n_r: int) -> None:
-        """Integrate increments (n_l, n_r) as one update at ``t_us`` (eqs. 12–15)."""
+        """Integrate increments (n_l, n_r) as one update at ``t_us`` (eqs. 12–15).
+
+        The chord-form arc and the Neumaier additions are written out here: this runs
+        for every feedback frame of the daemon.  ``chord_delta`` and ``NeumaierSum.add``
+        are the readable versions; tests hold the two to the same bits.
+        """
         nl_tot = self._n_l + n_l
         nr_tot = self._n_r + n_r
         if n_l or n_r:
@@ -300,9 +307,19 @@ class DiffOdometry:
             d = (n_l + n_r) * step * 0.5
             mid = self._theta0 + (d_prev + d_new) * step / l * 0.5
             half = (n_r - n_l) * step / l * 0.5
-            dx, dy = chord_delta(d, mid, half)
-            self._x.add(dx)
-            self._y.add(dy)
+            chord = d if half == 0.0 else d * (math.sin(half) / half)
+            dx = chord * math.cos(mid)
+            dy = chord * math.sin(mid)
+            acc = self._x
+            a = acc.s
+            t = a + dx
+            acc.c += ((a - t) + dx) if abs(a) >= abs(dx) else ((dx - t) + a)
+            acc.s = t
+            acc = self._y
+            a = acc.s
+            t = a + dy
+            acc.c += ((a - t) + dy) if abs(a) >= abs(dy) else ((dy - t) + a)
+            acc.s = t
             self._dist.add(abs(d))
         self._n_l = nl_tot
         self._n_r = nr_tot
@@ -359,6 +376,24 @@ class DiffOdometry:
 
     def feed(self, t_us: int, raw_l: int, raw_r: int) -> Outcome:
         """Feed one frame carrying both raw counter values, stamped ``t_us`` (µs)."""
+        base = self._base
+        if base is not None and self._cand is None:
+            # the common case, written out: plausible against the baseline, no candidate
+            bt, bl, br = base
+            if t_us > bt:
+                m = self._modulus
+                n_l = (raw_l - bl) % m
+                if n_l >= self._half_modulus:
+                    n_l -= m
+                n_r = (raw_r - br) % m
+                if n_r >= self._half_modulus:
+                    n_r -= m
+                dt = t_us - bt
+                lim = self._lim if dt == self._lim_dt else self._limit(dt)
+                if -lim <= n_l <= lim and -lim <= n_r <= lim:
+                    self._base = (t_us, raw_l, raw_r)
+                    self._emit(t_us, n_l, n_r)
+                    return Outcome.UPDATE
         outcome, n_l, n_r = self._gate(t_us, raw_l, raw_r)
         if outcome is Outcome.UPDATE:
             self._emit(t_us, n_l, n_r)
