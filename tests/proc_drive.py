@@ -33,7 +33,7 @@ def main() -> None:
             pose_msg = host.codec.db.get_message_by_frame_id(0x180)
             if a.report:
                 await asyncio.sleep(0.2)
-                t, m = host.frames(0x180)[0]
+                _t, m = host.frames(0x180)[0]
                 d = pose_msg.decode(m.data)
                 a.pose_out.write_text(f"{d['X']},{d['Y']},{d['Theta']}\n")
                 return

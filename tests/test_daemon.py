@@ -381,7 +381,8 @@ def test_fault_injection(tmp_path: Path) -> None:
                     )
                     await asyncio.sleep(0)
                     await wait_for(
-                        lambda: daemon.frames_received + daemon.frames_filtered >= sent + 1, 2
+                        lambda n=sent + 1: daemon.frames_received + daemon.frames_filtered >= n,
+                        2,
                     )
                     daemon._handle(old, time.monotonic())
                 else:
