@@ -28,18 +28,6 @@ _DIGIT = np.full(256, -1, np.int16)
 for _i, _c in enumerate(b"0123456789"):
     _DIGIT[_c] = _i
 
-# Two characters at once: the uint16 (native order) of a character pair → its value.
-_pair = np.arange(65536, dtype=np.uint32)
-if np.little_endian:
-    _c0, _c1 = _pair & 0xFF, _pair >> 8
-else:  # pragma: no cover - big-endian hosts
-    _c0, _c1 = _pair >> 8, _pair & 0xFF
-_h0, _h1 = _HEXVAL[_c0], _HEXVAL[_c1]
-HEX2 = np.where((_h0 >= 0) & (_h1 >= 0), _h0 * 16 + _h1, -1).astype(np.int16)
-_d0, _d1 = _DIGIT[_c0], _DIGIT[_c1]
-DEC2 = np.where((_d0 >= 0) & (_d1 >= 0), _d0 * 10 + _d1, -1).astype(np.int16)
-del _pair, _c0, _c1, _h0, _h1, _d0, _d1
-
 # ASCII whitespace other than space and newline: str.split() splits on it, so a line that
 # holds one is left to the per-line parser.
 _ODD_WS = np.zeros(256, bool)
@@ -129,47 +117,6 @@ def contract_us(exact_us: I64) -> tuple[I64, BoolA]:
     ok = exact_us < (1 << 53)
     t = exact_us.astype(np.float64) / 1e6
     return np.rint(t * 1e6).astype(np.int64), np.asarray(ok, dtype=bool)
-
-
-def _pairs(m: U8, table: npt.NDArray[np.int16]) -> npt.NDArray[np.int16]:
-    """Look up consecutive character pairs of each row (an even number of columns)."""
-    return table[np.ascontiguousarray(m).view(np.uint16)]
-
-
-def _digits_value(m: U8) -> tuple[I64, BoolA]:
-    """Decimal digits in the columns of ``m`` → (value, valid) per row, two at a time."""
-    k = m.shape[1]
-    lead = None
-    if k % 2:
-        lead = _DIGIT[m[:, 0]].astype(np.int64)
-        m = m[:, 1:]
-        k -= 1
-    v = _pairs(m, DEC2)
-    ok = np.asarray(v.min(axis=1) >= 0, dtype=bool) if k else np.ones(m.shape[0], bool)
-    w = 100.0 ** np.arange(k // 2 - 1, -1, -1)
-    val = (v.astype(np.float64) @ w).astype(np.int64) if k else np.zeros(m.shape[0], np.int64)
-    if lead is not None:
-        ok &= lead >= 0
-        val = val + lead * (10**k)
-    return val, ok
-
-
-def _hex_value(m: U8) -> tuple[I64, BoolA]:
-    """Hex digits in the columns of ``m`` → (value, valid) per row, two at a time."""
-    k = m.shape[1]
-    lead = None
-    if k % 2:
-        lead = _HEXVAL[m[:, 0]].astype(np.int64)
-        m = m[:, 1:]
-        k -= 1
-    v = _pairs(m, HEX2)
-    ok = np.asarray(v.min(axis=1) >= 0, dtype=bool) if k else np.ones(m.shape[0], bool)
-    w = 256.0 ** np.arange(k // 2 - 1, -1, -1)
-    val = (v.astype(np.float64) @ w).astype(np.int64) if k else np.zeros(m.shape[0], np.int64)
-    if lead is not None:
-        ok &= lead >= 0
-        val = val + lead * (16**k)
-    return val, ok
 
 
 def _parse_general(a: U8, starts: I64, ends: I64, channel: bytes | None) -> ParsedChunk:

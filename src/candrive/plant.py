@@ -28,6 +28,33 @@ from candrive.kinematics import Pose, wrap_angle
 from candrive.kinematics.arc import arc_delta
 
 
+@dataclass
+class FeedbackSchedule:
+    """When the drive electronics report: every period, some frames lost, stamps jittered."""
+
+    period_s: float
+    drop_prob: float
+    jitter_s: float
+    rng: random.Random
+    next_t: float = 0.0
+    sent: int = 0
+    dropped: int = 0
+
+    def __post_init__(self) -> None:
+        self.next_t = self.period_s
+
+    def due(self, t: float) -> float | None:
+        """The reported timestamp if a frame is due and not dropped at ``t``, else None."""
+        if t + 1e-12 < self.next_t:
+            return None
+        self.next_t += self.period_s
+        if self.drop_prob and self.rng.random() < self.drop_prob:
+            self.dropped += 1
+            return None
+        self.sent += 1
+        return t + (self.rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s else 0.0)
+
+
 @dataclass(frozen=True, slots=True)
 class DiffPlantParams:
     wheel_separation_m: float = 0.40  # the nominal l (the controller's)
@@ -64,16 +91,18 @@ class DiffPlant:
     _queue: deque[tuple[float, float, float]] = field(default_factory=deque)
     _target: tuple[float, float] = (0.0, 0.0)
     _last_cmd_t: float = -math.inf
-    _next_fb: float = 0.0
     _rng: random.Random = field(default_factory=random.Random)
-    sent_frames: int = 0
-    dropped_frames: int = 0
     path_length_m: float = 0.0
     blocked: bool = False  # the wheels are held (an obstacle, a stalled motor)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.p.seed)
-        self._next_fb = self.p.feedback_period_s
+        self.schedule = FeedbackSchedule(
+            self.p.feedback_period_s,
+            self.p.drop_prob,
+            self.p.jitter_s,
+            random.Random(self.p.seed + 1),
+        )
 
     def command(self, t: float, v_left_mps: float, v_right_mps: float) -> None:
         """A wheel-speed command received at ``t``; it takes effect after the latency."""
@@ -137,24 +166,21 @@ class DiffPlant:
         )
 
     def feedback_due(self) -> tuple[float, tuple[int, int]] | None:
-        """If a feedback frame is due at the current time: (reported timestamp, counts).
-
-        Dropped frames return None (and are counted); the timestamp carries the jitter.
-        """
-        p = self.p
-        if self.t + 1e-12 < self._next_fb:
-            return None
-        self._next_fb += p.feedback_period_s
-        if p.drop_prob and self._rng.random() < p.drop_prob:
-            self.dropped_frames += 1
-            return None
-        stamp = self.t + (self._rng.uniform(-p.jitter_s, p.jitter_s) if p.jitter_s else 0.0)
-        self.sent_frames += 1
-        return stamp, self.raw_counts()
+        """If a feedback frame is due now: (reported timestamp, raw counts), else None."""
+        stamp = self.schedule.due(self.t)
+        return None if stamp is None else (stamp, self.raw_counts())
 
     @property
     def next_feedback_t(self) -> float:
-        return self._next_fb
+        return self.schedule.next_t
+
+    @property
+    def sent_frames(self) -> int:
+        return self.schedule.sent
+
+    @property
+    def dropped_frames(self) -> int:
+        return self.schedule.dropped
 
 
 def _wrap(v: int, bits: int, signed: bool) -> int:
@@ -201,15 +227,15 @@ class ArticulatedPlant:
     _queue: deque[tuple[float, float, float | None]] = field(default_factory=deque)
     _target: tuple[float, float | None] = (0.0, None)
     _last_cmd_t: float = -math.inf
-    _next_fb: float = 0.0
-    _rng: random.Random = field(default_factory=random.Random)
-    sent_frames: int = 0
-    dropped_frames: int = 0
     path_length_m: float = 0.0
 
     def __post_init__(self) -> None:
-        self._rng = random.Random(self.p.seed)
-        self._next_fb = self.p.feedback_period_s
+        self.schedule = FeedbackSchedule(
+            self.p.feedback_period_s,
+            self.p.drop_prob,
+            self.p.jitter_s,
+            random.Random(self.p.seed + 1),
+        )
 
     def command(self, t: float, speed_mps: float, joint_rad: float | None) -> None:
         self._queue.append((t + self.p.latency_s, speed_mps, joint_rad))
@@ -266,17 +292,18 @@ class ArticulatedPlant:
         )
 
     def feedback_due(self) -> tuple[float, tuple[float, float]] | None:
-        p = self.p
-        if self.t + 1e-12 < self._next_fb:
-            return None
-        self._next_fb += p.feedback_period_s
-        if p.drop_prob and self._rng.random() < p.drop_prob:
-            self.dropped_frames += 1
-            return None
-        stamp = self.t + (self._rng.uniform(-p.jitter_s, p.jitter_s) if p.jitter_s else 0.0)
-        self.sent_frames += 1
-        return stamp, self.measured()
+        """If a feedback frame is due now: (reported timestamp, measurements), else None."""
+        stamp = self.schedule.due(self.t)
+        return None if stamp is None else (stamp, self.measured())
 
     @property
     def next_feedback_t(self) -> float:
-        return self._next_fb
+        return self.schedule.next_t
+
+    @property
+    def sent_frames(self) -> int:
+        return self.schedule.sent
+
+    @property
+    def dropped_frames(self) -> int:
+        return self.schedule.dropped
