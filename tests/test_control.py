@@ -67,24 +67,24 @@ def run(ctl: GotoPose, pose: Pose, n: int, dt: float = 0.02) -> Pose:
 
 
 def test_rotation_is_skipped_when_aligned_and_the_short_way_round() -> None:
-    ctl = GotoPose(P)
+    ctl = GotoPose(p=P)
     ctl.set_goal(Goal(2.0, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
     ctl.step(0.0, Pose(0, 0, 0), 0.02)
     assert ctl.state is State.DRIVE  # aligned: straight to DRIVE
-    ctl2 = GotoPose(P)
+    ctl2 = GotoPose(p=P)
     ctl2.set_goal(Goal(0.0, -1.0, 0.0, (2,)), 0.0, Pose(0, 0, 3.0))  # bearing −π/2 from 3.0
     c = ctl2.step(0.0, Pose(0, 0, 3.0), 0.02)
     assert ctl2.state is State.ROTATE_TO_TARGET and c.omega_radps > 0  # +1.71 rad, not −4.57
 
 
 def test_drive_is_skipped_within_position_tolerance() -> None:
-    ctl = GotoPose(P)
+    ctl = GotoPose(p=P)
     ctl.set_goal(Goal(0.005, 0.0, 1.0, (3,)), 0.0, Pose(0, 0, 0))
     assert ctl.state is State.ROTATE_TO_HEADING
 
 
 def test_identical_goal_is_ignored_and_memory_cleared_by_cancel() -> None:
-    ctl = GotoPose(P)
+    ctl = GotoPose(p=P)
     g = Goal(1.0, 1.0, 0.0, (1000, 1000, 0))
     assert ctl.set_goal(g, 0.0, Pose(0, 0, 0))
     assert not ctl.set_goal(g, 0.1, Pose(0, 0, 0))
@@ -97,7 +97,7 @@ def test_identical_goal_is_ignored_and_memory_cleared_by_cancel() -> None:
 
 def test_reverse_for_close_targets_behind() -> None:
     p = DiffParams(wheel_separation_m=0.4, max_wheel_speed_mps=1.0, allow_reverse=True)
-    ctl = GotoPose(p)
+    ctl = GotoPose(p=p)
     ctl.set_goal(Goal(-0.5, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
     assert ctl.reverse
     speeds = []
@@ -113,13 +113,13 @@ def test_reverse_for_close_targets_behind() -> None:
     assert ctl.state is State.ARRIVED
     assert min(speeds) < -0.1 and max(speeds) <= 1e-12  # backwards all the way
     assert abs(pose.x + 0.5) < 0.01 and abs(pose.theta) < 0.011
-    far = GotoPose(p)
+    far = GotoPose(p=p)
     far.set_goal(Goal(-3.0, 0.0, 0.0, (2,)), 0.0, Pose(0, 0, 0))
     assert not far.reverse  # beyond reverse_max_distance_m: turn around
 
 
 def test_fault_latches_and_clear_needs_the_cause_gone() -> None:
-    ctl = GotoPose(P)
+    ctl = GotoPose(p=P)
     ctl.set_goal(Goal(3.0, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
     run(ctl, Pose(0, 0, 0), 50)
     assert ctl.v > 0

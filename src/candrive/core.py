@@ -23,7 +23,8 @@ from typing import Any
 
 from candrive.codec import Codec
 from candrive.config import DIFFERENTIAL, Config
-from candrive.control.goto_pose import DiffParams, Fault, Goal, GotoPose, State, Warn
+from candrive.control.articulated import ArtParams, FollowPath
+from candrive.control.goto_pose import DiffParams, Fault, Goal, GotoPose, State, Supervisor, Warn
 from candrive.frames import (
     CanFrame,
     Command,
@@ -61,6 +62,23 @@ def diff_params(cfg: Config) -> DiffParams:
     )
 
 
+def art_params(cfg: Config) -> ArtParams:
+    c, r = cfg.control, cfg.robot
+    return ArtParams(
+        front_length_m=r.front_length_m,
+        rear_length_m=r.rear_length_m,
+        max_joint_angle_rad=r.max_joint_angle_rad,
+        max_joint_rate_radps=r.max_joint_rate_radps,
+        max_speed_mps=r.max_speed_mps,
+        v_ahead_mps=c.v_ahead_mps,
+        max_accel_mps2=c.max_accel_mps2,
+        position_tolerance_m=c.position_tolerance_m,
+        heading_tolerance_rad=c.heading_tolerance_rad,
+        stall_timeout_s=c.stall_timeout_s,
+        phase_timeout_s=c.phase_timeout_s,
+    )
+
+
 @dataclass(slots=True)
 class CoreCounters:
     goals_refused: int = 0
@@ -78,14 +96,15 @@ class DriveCore:
     codec: Codec
     start: Pose = Pose(0.0, 0.0, 0.0)
     ingest: Ingest = field(init=False)
-    ctl: GotoPose = field(init=False)
+    ctl: Supervisor = field(init=False)
     counters: CoreCounters = field(default_factory=CoreCounters)
 
     def __post_init__(self) -> None:
-        if self.cfg.robot.kind != DIFFERENTIAL:
-            raise NotImplementedError("the articulated go-to-pose controller is not built yet")
         self.ingest = Ingest(self.cfg, self.codec, self.start)
-        self.ctl = GotoPose(diff_params(self.cfg))
+        self.diff = self.cfg.robot.kind == DIFFERENTIAL
+        self.ctl = (
+            GotoPose(p=diff_params(self.cfg)) if self.diff else FollowPath(p=art_params(self.cfg))
+        )
         self.period_s = 1.0 / self.cfg.control.command_rate_hz
         self.timeout_s = self.codec.feedback_timeout_s
         self._last_fb_now: float | None = None
@@ -207,14 +226,32 @@ class DriveCore:
                 ctl.cause_gone(Fault.STALE_FEEDBACK)
             self._stale = stale
         out: list[OutFrame] = []
-        cmd = ctl.step(now, pose, dt) if self.has_feedback else None
-        if cmd is None or cmd.zero:
-            frames = self.codec.encode_zero()
+        frames: list[OutFrame] | None
+        clamped = False
+        if not self.has_feedback:
+            # differential: zero; articulated: no command frames at all before feedback
+            frames = self.codec.encode_zero() if self.diff else None
+        elif isinstance(ctl, GotoPose):
+            cmd = ctl.step(now, pose, dt)
+            if cmd.zero:
+                frames = self.codec.encode_zero()
+            else:
+                frames, clamped = self.codec.encode_wheel_speeds(cmd.v_left_mps, cmd.v_right_mps)
         else:
-            frames, clamped = self.codec.encode_wheel_speeds(cmd.v_left_mps, cmd.v_right_mps)
-            if clamped:
-                self.counters.commands_clamped += 1
-                self._warn(Warn.COMMAND_CLAMPED, now)
+            assert isinstance(ctl, FollowPath)
+            joint = (
+                self.ingest.odometry.joint_angle_rad
+                if hasattr(self.ingest.odometry, "joint_angle_rad")
+                else None
+            )
+            acmd = ctl.step(now, pose, dt, joint)
+            if acmd.zero or acmd.joint_rad is None:
+                frames = self.codec.encode_zero(joint)  # speed 0, the joint held
+            else:
+                frames, clamped = self.codec.encode_machine_command(acmd.speed_mps, acmd.joint_rad)
+        if clamped:
+            self.counters.commands_clamped += 1
+            self._warn(Warn.COMMAND_CLAMPED, now)
         if frames:
             out.extend(frames)
             self.counters.commands_sent += 1
@@ -224,7 +261,8 @@ class DriveCore:
 
     def zero_command(self) -> list[OutFrame]:
         """The zero command, for the shell's stop paths."""
-        frames = self.codec.encode_zero()
+        joint = getattr(self.ingest.odometry, "joint_angle_rad", None)
+        frames = self.codec.encode_zero(joint)
         return frames or []
 
     def _is_due(self, name: str, now: float) -> bool:

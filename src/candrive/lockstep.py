@@ -17,7 +17,7 @@ from candrive.config import Config
 from candrive.core import DriveCore
 from candrive.frames import Command, OutFrame, RawFrame
 from candrive.kinematics import Pose
-from candrive.plant import DiffPlant, DiffPlantParams
+from candrive.plant import ArticulatedPlant, ArticulatedPlantParams, DiffPlant, DiffPlantParams
 
 
 @dataclass(slots=True)
@@ -32,19 +32,34 @@ class CommandSample:
     omega: float
 
 
+@dataclass(slots=True)
+class MachineCommandSample:
+    """An articulated command as the machine decoded it (joint None: HOLD)."""
+
+    t: float
+    speed: float
+    joint: float | None
+    state: int
+
+
 @dataclass
 class Lockstep:
     """A differential robot and its drive core in one simulated-time loop."""
 
     cfg: Config
-    plant_params: DiffPlantParams = field(default_factory=DiffPlantParams)
+    plant_params: DiffPlantParams | ArticulatedPlantParams = field(default_factory=DiffPlantParams)
     start: Pose = Pose(0.0, 0.0, 0.0)
     record: bool = True
 
     def __post_init__(self) -> None:
         self.codec = Codec(self.cfg)
         self.core = DriveCore(self.cfg, self.codec, self.start)
-        self.plant = DiffPlant(self.plant_params, pose=self.start)
+        self.plant: DiffPlant | ArticulatedPlant
+        if isinstance(self.plant_params, ArticulatedPlantParams):
+            self.plant = ArticulatedPlant(self.plant_params, pose=self.start)
+        else:
+            self.plant = DiffPlant(self.plant_params, pose=self.start)
+        self.machine_commands: list[MachineCommandSample] = []
         self.t = 0.0
         self._next_tick = 0.0
         self.period = self.core.period_s
@@ -82,8 +97,12 @@ class Lockstep:
             self.t = t_next
             fb = plant.feedback_due()
             if fb is not None and self.feed_enabled:
-                stamp, (raw_l, raw_r) = fb
-                for f in codec.encode_counts(raw_l, raw_r):
+                stamp, values = fb
+                if isinstance(plant, DiffPlant):
+                    frames = codec.encode_counts(int(values[0]), int(values[1]))
+                else:
+                    frames = codec.encode_machine_state(values[0], values[1])
+                for f in frames:
                     core.receive(
                         RawFrame(f.arbitration_id, f.data),
                         round(stamp * 1e6),
@@ -97,18 +116,31 @@ class Lockstep:
                     if f.arbitration_id in cmd_ids and self.commands_enabled:
                         d = codec.decode_command(f.arbitration_id, f.data)
                         if d is not None:
-                            vl, vr = d["left_speed_cmd"], d["right_speed_cmd"]
-                            assert vl is not None and vr is not None
-                            plant.command(self.t, vl, vr)
-                            if self.record:
-                                self.commands.append(
-                                    CommandSample(
-                                        self.t, vl, vr, int(core.state), core.ctl.v, core.ctl.omega
-                                    )
-                                )
+                            self._command(d)
                 if until is not None and until(self):
                     return True
         return False
+
+    def _command(self, d: dict[str, float | None]) -> None:
+        plant = self.plant
+        core = self.core
+        if isinstance(plant, DiffPlant):
+            vl, vr = d["left_speed_cmd"], d["right_speed_cmd"]
+            assert vl is not None and vr is not None
+            plant.command(self.t, vl, vr)
+            if self.record:
+                ctl = core.ctl
+                omega = getattr(ctl, "omega", 0.0)
+                self.commands.append(CommandSample(self.t, vl, vr, int(core.state), ctl.v, omega))
+        else:
+            speed = d["speed_cmd"]
+            assert speed is not None
+            joint = d["joint_angle_cmd"]
+            plant.command(self.t, speed, joint)
+            if self.record:
+                self.machine_commands.append(
+                    MachineCommandSample(self.t, speed, joint, int(core.state))
+                )
 
     def drive_to(self, x: float, y: float, theta: float, timeout_s: float = 120.0) -> bool:
         """Send a goal and run until it is reached (True) or something else happens."""

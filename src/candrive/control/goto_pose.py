@@ -172,29 +172,31 @@ class _Phase:
 
 
 @dataclass(slots=True)
-class GotoPose:
-    """The go-to-pose state machine.  Feed it events; call :meth:`step` every tick."""
+class Supervisor:
+    """The supervision both controllers share: goals, their memory, faults, cancel.
 
-    p: DiffParams
+    Subclasses plan the goal's first phase (:meth:`_start`) and drive the phases.
+    """
+
     state: State = State.IDLE
     faults: Fault = Fault.NONE
     goal: Goal | None = None
-    reverse: bool = False
     goals_reached: int = 0
-    v: float = 0.0  # commanded body speeds after limiting
-    omega: float = 0.0
-    _accel: float = 0.0  # current linear rate (for the jerk limit)
+    v: float = 0.0  # commanded linear speed after limiting, m/s
     _just_reached: tuple[int | float, ...] | None = None
     _phase: _Phase | None = None
     _causes: Fault = Fault.NONE  # faults whose cause is present now
     transitions: list[tuple[float, State, State]] = field(default_factory=list)
 
-    # ------------------------------------------------------------------ events
     def _enter(self, state: State, t: float, pose: Pose) -> None:
         if state is not self.state:
             self.transitions.append((t, self.state, state))
         self.state = state
         self._phase = _Phase(state, t, (pose.x, pose.y), best_t=t) if state in MOVING else None
+
+    def _halt(self) -> None:
+        """Forget commanded speeds (a fault: zero at once, no ramp)."""
+        self.v = 0.0
 
     def fault(self, bit: Fault, t: float, pose: Pose, *, persistent: bool = False) -> None:
         """Latch a fault: FAULT, goal dropped, zero from the next tick."""
@@ -203,7 +205,7 @@ class GotoPose:
             self._causes |= bit
         self.goal = None
         self._just_reached = None
-        self.v = self.omega = self._accel = 0.0
+        self._halt()
         self._enter(State.FAULT, t, pose)
 
     def cause_gone(self, bit: Fault) -> None:
@@ -241,12 +243,38 @@ class GotoPose:
             return False  # a resent identical goal changes nothing
         self.goal = goal
         self._just_reached = None
+        self._enter(self._start(goal, t, pose), t, pose)
+        return True
+
+    def _arrived(self, t: float, pose: Pose) -> None:
+        assert self.goal is not None
+        self.goals_reached += 1
+        self._just_reached = self.goal.raw or None
+        self.goal = None
+        self._enter(State.ARRIVED, t, pose)
+
+    def _start(self, goal: Goal, t: float, pose: Pose) -> State:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+
+@dataclass(slots=True)
+class GotoPose(Supervisor):
+    """The differential go-to-pose state machine.  Feed it events; call :meth:`step`."""
+
+    p: DiffParams = field(default_factory=lambda: DiffParams(0.4, 1.0))
+    reverse: bool = False
+    omega: float = 0.0
+    _accel: float = 0.0  # current linear rate (for the jerk limit)
+
+    def _halt(self) -> None:
+        self.v = self.omega = self._accel = 0.0
+
+    def _start(self, goal: Goal, t: float, pose: Pose) -> State:
         dist = math.hypot(goal.x - pose.x, goal.y - pose.y)
         bearing = math.atan2(goal.y - pose.y, goal.x - pose.x)
         behind = abs(wrap_angle(bearing - pose.theta)) > 0.5 * math.pi
         self.reverse = self.p.allow_reverse and behind and dist <= self.p.reverse_max_distance_m
-        self._enter(self._first_phase(pose), t, pose)
-        return True
+        return self._first_phase(pose)
 
     def _first_phase(self, pose: Pose) -> State:
         assert self.goal is not None
@@ -315,10 +343,7 @@ class GotoPose:
             err = wrap_angle(g.theta - pose.theta)
             if abs(err) <= p.heading_tolerance_rad:
                 if abs(self.omega) <= p.creep_radps + 1e-9 and abs(self.v) <= p.creep_mps:
-                    self.goals_reached += 1
-                    self._just_reached = g.raw or None
-                    self.goal = None
-                    self._enter(State.ARRIVED, t, pose)
+                    self._arrived(t, pose)
                 return 0.0, 0.0
             return 0.0, self._turn(err)
         # DRIVE: hold the line from the phase's start to the target
