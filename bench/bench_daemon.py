@@ -112,6 +112,7 @@ def cpu_per_frame() -> tuple[float, float]:
         time.sleep(0.01)
     notifier.stop()
     tb = (time.process_time() - t0) / N * 1e6
+    bus.shutdown()
 
     cfg = load_config(CFG_PATH)
     import candrive.daemon as dmod
