@@ -54,6 +54,7 @@ def test_fault_and_deceleration_paths(tmp_path: Path) -> None:
             # ESTOP: zero within 2 command periods
             t = host.control(Command.ESTOP)
             await asyncio.sleep(0.3)
+            await wait_for(lambda t=t: host.zero_after(t) is not None, 1.0)
             z = host.zero_after(t)
             assert z is not None and z - t <= 2 * PERIOD + 0.02
             assert daemon.core.faults & Fault.ESTOP
@@ -69,6 +70,7 @@ def test_fault_and_deceleration_paths(tmp_path: Path) -> None:
             v0 = abs(daemon.core.ctl.v)
             t = host.control(Command.CANCEL)
             assert await wait_for(lambda: daemon.core.state is State.IDLE, 3)
+            await wait_for(lambda t=t: host.zero_after(t) is not None, 1.0)
             z = host.zero_after(t)
             assert z is not None and z - t <= v0 / 0.5 + 2 * PERIOD + 0.03
             # SET_POSE during a drive: STOPPING → IDLE, the pose replaced
@@ -79,6 +81,7 @@ def test_fault_and_deceleration_paths(tmp_path: Path) -> None:
             v0 = daemon.core.ctl.v
             t = host.send(host.codec.encode_set_pose(5.0, 5.0, 0.0))
             assert await wait_for(lambda: daemon.core.state is State.IDLE, 3)
+            await wait_for(lambda t=t: host.zero_after(t) is not None, 1.0)
             z = host.zero_after(t)
             assert z is not None and z - t <= v0 / 0.5 + 2 * PERIOD + 0.03
             assert abs(daemon.core.pose.x - 5.0) < 0.2
@@ -91,6 +94,7 @@ def test_fault_and_deceleration_paths(tmp_path: Path) -> None:
             t_cut = time.monotonic()
             await asyncio.sleep(0.6)
             assert daemon.core.faults & Fault.STALE_FEEDBACK
+            await wait_for(lambda: host.zero_after(t_cut) is not None, 1.0)
             z = host.zero_after(t_cut)
             assert z is not None and z - t_cut <= daemon.core.timeout_s + 2 * PERIOD + 0.03
             host.control(Command.CLEAR_FAULT)  # cause present: stays in FAULT
