@@ -295,6 +295,7 @@ def test_sigkill_then_restore(tmp_path: Path) -> None:
     assert restored[0] > 1.0  # without persistence it would start at the origin
 
 
+@pytest.mark.timeout(400)
 def test_fault_injection(tmp_path: Path) -> None:
     """10,000 frames of every rejected class among good feedback; ignored classes filtered."""
     import random
@@ -374,20 +375,20 @@ def test_fault_injection(tmp_path: Path) -> None:
 
             sent = 0
             ignored = 0
+            baseline_seen = False
             for k, kind in enumerate(plan):
                 host.bus.send(good())
                 m = bad(kind)
                 if m is None:
                     # the virtual bus stamps frames itself, so time going backwards is fed
-                    # to the daemon's own receive handler with an old timestamp
+                    # to the daemon's own receive handler, with a timestamp older than any
+                    # accepted frame (after the baseline, so order does not matter)
                     old = can.Message(
                         arbitration_id=0x100, is_extended_id=False, data=last_good, timestamp=1.0
                     )
-                    await asyncio.sleep(0)
-                    await wait_for(
-                        lambda n=sent + 1: daemon.frames_received + daemon.frames_filtered >= n,
-                        2,
-                    )
+                    if not baseline_seen:
+                        await wait_for(lambda: daemon.core.has_feedback, 2)
+                        baseline_seen = True
                     daemon._handle(old, time.monotonic())
                 else:
                     host.bus.send(m)
