@@ -387,7 +387,7 @@ def test_fault_injection(tmp_path: Path) -> None:
                         arbitration_id=0x100, is_extended_id=False, data=last_good, timestamp=1.0
                     )
                     if not baseline_seen:
-                        await wait_for(lambda: daemon.core.has_feedback, 2)
+                        assert await wait_for(lambda: daemon.core.has_feedback, 10)
                         baseline_seen = True
                     daemon._handle(old, time.monotonic())
                 else:
