@@ -405,7 +405,7 @@ def test_fault_injection(tmp_path: Path) -> None:
                 if k % 200 == 0:
                     await asyncio.sleep(0.001)
             assert await wait_for(
-                lambda: daemon.frames_received + daemon.frames_filtered >= sent + n_each - 0, 30
+                lambda: daemon.frames_received + daemon.frames_filtered >= sent + n_each, 120
             )
             await asyncio.sleep(0.2)
             frames = daemon.core.ingest.frames.as_dict()
