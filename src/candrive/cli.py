@@ -128,6 +128,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    from candrive.demo import main as demo_main
+
+    logging.getLogger("candrive").setLevel(logging.ERROR if not args.verbose else logging.INFO)
+    return demo_main(args, args.config or packaged_config())
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from candrive.replay import main as replay_main
 
@@ -177,6 +184,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jitter", type=float, default=0.0, help="timestamp jitter, ± s")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("demo", help="daemon + simulated robot on the embedded virtual bus")
+    _common(p, config_required=False)
+    p.add_argument(
+        "--goal",
+        action="append",
+        metavar="X,Y,THETA",
+        help="a goal (repeatable; --goal=-1,2,0 for negative values)",
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true", help="real time (the default)")
+    mode.add_argument("--fast", action="store_true", help="the lockstep harness, simulated time")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="write the paths as a PNG")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on the last line")
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("replay", help="replay CAN logs into a trajectory")
     _common(p)

@@ -21,18 +21,18 @@ from candrive.bus import open_bus, to_message
 from candrive.codec import Codec
 from candrive.config import Config
 from candrive.kinematics import Pose
-from candrive.plant import DiffPlant, DiffPlantParams
+from candrive.plant import ArticulatedPlant, ArticulatedPlantParams, DiffPlant, DiffPlantParams
 
 log = logging.getLogger(__name__)
 
 
 class SimNode:
-    """A differential robot on a bus (python-can interface and channel)."""
+    """A differential robot or an articulated machine on a bus (interface and channel)."""
 
     def __init__(
         self,
         cfg: Config,
-        params: DiffPlantParams,
+        params: DiffPlantParams | ArticulatedPlantParams,
         *,
         interface: str,
         channel: str,
@@ -42,7 +42,12 @@ class SimNode:
         self.cfg = cfg
         self.codec = Codec(cfg)
         self.params = params
-        self.plant = DiffPlant(params, pose=start)
+        self.plant: DiffPlant | ArticulatedPlant = (
+            ArticulatedPlant(params, pose=start)
+            if isinstance(params, ArticulatedPlantParams)
+            else DiffPlant(params, pose=start)
+        )
+        self.path: list[tuple[float, float, float]] = []  # true pose samples (x, y, θ)
         self.interface = interface
         self.channel = channel
         self.truth_log = truth_log
@@ -70,22 +75,26 @@ class SimNode:
                     if msg.arbitration_id in cmd_ids and not msg.is_error_frame:
                         d = self.codec.decode_command(msg.arbitration_id, bytes(msg.data))
                         if d is not None:
-                            vl, vr = d.get("left_speed_cmd"), d.get("right_speed_cmd")
-                            if vl is not None and vr is not None:
-                                self.plant.command(now, vl, vr)
+                            self._command(now, d)
                 self.plant.advance(now)
                 fb = self.plant.feedback_due()
                 if fb is not None and self.feedback_enabled:
-                    _, (raw_l, raw_r) = fb
-                    for f in self.codec.encode_counts(raw_l, raw_r):
+                    _, values = fb
+                    if isinstance(self.plant, DiffPlant):
+                        frames = self.codec.encode_counts(int(values[0]), int(values[1]))
+                    else:
+                        frames = self.codec.encode_machine_state(values[0], values[1])
+                    for f in frames:
                         try:
                             self.bus.send(to_message(f), timeout=0)
                             self.sent += 1
                         except (can.CanError, OSError) as e:
                             log.warning("feedback not sent: %s", e)
-                if out is not None and now - last_truth >= 0.02:
+                if now - last_truth >= 0.02:
                     p = self.plant.pose
-                    out.write(f"{time.time()!r},{p.x!r},{p.y!r},{p.theta!r}\n")
+                    self.path.append((p.x, p.y, p.theta))
+                    if out is not None:
+                        out.write(f"{time.time()!r},{p.x!r},{p.y!r},{p.theta!r}\n")
                     last_truth = now
                 wait = max(0.0, min(self.plant.next_feedback_t - (time.monotonic() - t0), 0.002))
                 await asyncio.sleep(wait)
@@ -95,3 +104,14 @@ class SimNode:
             with contextlib.suppress(Exception):
                 self.bus.shutdown()
         return self.sent
+
+    def _command(self, now: float, d: dict[str, float | None]) -> None:
+        plant = self.plant
+        if isinstance(plant, DiffPlant):
+            vl, vr = d.get("left_speed_cmd"), d.get("right_speed_cmd")
+            if vl is not None and vr is not None:
+                plant.command(now, vl, vr)
+        else:
+            speed = d.get("speed_cmd")
+            if speed is not None:
+                plant.command(now, speed, d.get("joint_angle_cmd"))

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Regenerate the figures README.md shows (run from anywhere; needs the venv).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+.venv/bin/candrive demo --fast --plot docs/demo.png
+.venv/bin/candrive demo --fast --config config/articulated.yaml --plot docs/demo-articulated.png
+.venv/bin/candrive replay --config config/diffdrive.yaml tests/data/diffdrive_wrap.log --plot docs/replay.png

@@ -1,0 +1,348 @@
+"""``candrive demo``: the whole job on an embedded default — no robot needed.
+
+``--realtime`` (the default) runs the real asyncio daemon and the plant simulator on
+python-can's in-process ``virtual`` bus, with a small host task that sends GOAL_POSE
+frames one after another; ``--fast`` runs the same tour through the lockstep harness in
+simulated time.  Either way: decode feedback, keep the pose, drive to goals, send
+commands.  "Reached" is judged by odometry; the true error (against the plant) is
+reported beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import math
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from candrive.bus import to_message
+from candrive.codec import Codec
+from candrive.config import DIFFERENTIAL, Config, load_config
+from candrive.control.goto_pose import State
+from candrive.daemon import Daemon
+from candrive.errors import CandriveError
+from candrive.kinematics import Pose, angle_diff
+from candrive.lockstep import Lockstep
+from candrive.plant import ArticulatedPlantParams, DiffPlantParams
+from candrive.simnode import SimNode
+from candrive.systemd import SdNotify
+
+DIFF_TOUR = [
+    (1.0, 0.0, math.pi / 2),
+    (1.0, 1.0, math.pi),
+    (0.0, 1.0, -math.pi / 2),
+    (0.0, 0.0, 0.0),
+]
+ART_TOUR = [(12.0, 0.0, 0.0), (22.0, 6.0, 1.0), (26.0, 16.0, 1.6)]
+GOAL_TIMEOUT_S = 90.0
+
+
+def plant_params(
+    cfg: Config, codec: Codec, step_s: float
+) -> DiffPlantParams | ArticulatedPlantParams:
+    """The demo's plant: the imperfections a real machine has (documented in README)."""
+    r = cfg.robot
+    if r.kind == DIFFERENTIAL:
+        return DiffPlantParams(
+            wheel_separation_m=r.wheel_separation_m,
+            meters_per_count=r.meters_per_count,
+            latency_s=0.02,
+            tau_s=0.02,
+            max_wheel_accel_mps2=3.0,
+            radius_error_left=0.002,
+            counter_start=2**31 - 20_000,
+            counter_bits=codec.counter_bits,
+            counter_signed=codec.counter_signed,
+            feedback_period_s=codec.feedback_cycle_s,
+            jitter_s=0.0005,
+            step_s=step_s,
+            seed=1,
+        )
+    return ArticulatedPlantParams(
+        front_length_m=r.front_length_m,
+        rear_length_m=r.rear_length_m,
+        latency_s=0.02,
+        tau_speed_s=0.1,
+        max_accel_mps2=1.0,
+        tau_joint_s=0.1,
+        max_joint_rate_radps=r.max_joint_rate_radps,
+        max_joint_angle_rad=r.max_joint_angle_rad,
+        feedback_period_s=codec.feedback_cycle_s,
+        jitter_s=0.0005,
+        step_s=step_s,
+        seed=1,
+    )
+
+
+@dataclass
+class GoalResult:
+    goal: tuple[float, float, float]
+    reached: bool
+    elapsed_s: float
+    odometry_error_m: float
+    heading_error_rad: float
+    true_error_m: float
+
+    def as_json(self) -> dict[str, Any]:
+        x, y, th = self.goal
+        return {
+            "goal": {"x": x, "y": y, "theta": th},
+            "reached": self.reached,
+            "elapsed_s": self.elapsed_s,
+            "odometry_error_m": self.odometry_error_m,
+            "heading_error_rad": self.heading_error_rad,
+            "true_error_m": self.true_error_m,
+        }
+
+
+def _result(
+    goal: tuple[float, float, float], ok: bool, elapsed: float, odo: Pose, truth: Pose
+) -> GoalResult:
+    gx, gy, gth = goal
+    return GoalResult(
+        goal,
+        ok,
+        elapsed,
+        math.hypot(odo.x - gx, odo.y - gy),
+        abs(angle_diff(odo.theta, gth)),
+        math.hypot(truth.x - gx, truth.y - gy),
+    )
+
+
+def _live(state: str, odo: Pose, truth: Pose, goal: tuple[float, float, float]) -> None:
+    if sys.stderr.isatty():
+        print(
+            f"\r{state:18s} odometry ({odo.x:7.3f}, {odo.y:7.3f}, {math.degrees(odo.theta):7.1f}°)"
+            f"  true ({truth.x:7.3f}, {truth.y:7.3f})  goal ({goal[0]:.2f}, {goal[1]:.2f}, "
+            f"{math.degrees(goal[2]):.0f}°)   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def run_fast(
+    cfg: Config, goals: list[tuple[float, float, float]]
+) -> tuple[list[GoalResult], Pose, Pose, list[Any], list[Any]]:
+    codec = Codec(cfg)
+    h = Lockstep(cfg, plant_params(cfg, codec, 0.002), record=False)
+    h.run(0.3)
+    results = []
+    truth_path: list[tuple[float, float, float]] = []
+    odo_path: list[tuple[float, float, float]] = []
+
+    for g in goals:
+        t0 = h.t
+        reached0 = h.core.ctl.goals_reached
+
+        def done(hh: Lockstep, r0: int = reached0) -> bool:
+            if int(hh.t * 50) % 2 == 0:
+                p, o = hh.plant.pose, hh.core.pose
+                truth_path.append((p.x, p.y, p.theta))
+                odo_path.append((o.x, o.y, o.theta))
+            return hh.core.ctl.goals_reached > r0 or hh.core.state is State.FAULT
+
+        h.send_goal(*g)
+        h.run(GOAL_TIMEOUT_S, done)
+        ok = h.core.ctl.goals_reached > reached0
+        results.append(_result(g, ok, h.t - t0, h.core.pose, h.plant.pose))
+        if not ok:
+            break
+    return results, h.core.pose, h.plant.pose, truth_path, odo_path
+
+
+async def run_realtime(
+    cfg: Config, goals: list[tuple[float, float, float]]
+) -> tuple[list[GoalResult], Pose, Pose, list[Any], list[Any]]:
+    channel = f"candrive-demo-{uuid.uuid4().hex[:8]}"
+    codec = Codec(cfg)
+    daemon = Daemon(cfg, interface="virtual", channel=channel, notifier=SdNotify({}), restore=False)
+    node = SimNode(cfg, plant_params(cfg, codec, 0.001), interface="virtual", channel=channel)
+    host = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    stop_sim = asyncio.Event()
+    d_task = asyncio.create_task(daemon.run(), name="daemon")
+    s_task = asyncio.create_task(node.run(stop_sim), name="sim")
+    odo_path: list[tuple[float, float, float]] = []
+    results: list[GoalResult] = []
+    try:
+        await asyncio.sleep(0.3)
+        for g in goals:
+            core = daemon.core
+            assert core is not None
+            reached0 = core.ctl.goals_reached
+            t0 = time.monotonic()
+            for f in codec.encode_goal(*g):
+                host.send(to_message(f))
+            ok = False
+            while time.monotonic() - t0 < GOAL_TIMEOUT_S:
+                await asyncio.sleep(0.05)
+                odo_path.append(tuple(core.pose))  # type: ignore[arg-type]
+                _live(core.state.name, core.pose, node.plant.pose, g)
+                if core.ctl.goals_reached > reached0:
+                    ok = True
+                    break
+                if core.state is State.FAULT:
+                    break
+            results.append(_result(g, ok, time.monotonic() - t0, core.pose, node.plant.pose))
+            if not ok:
+                break
+        if sys.stderr.isatty():
+            print("", file=sys.stderr)
+        core = daemon.core
+        assert core is not None
+        return results, core.pose, node.plant.pose, list(node.path), odo_path
+    finally:
+        daemon.request_stop()
+        await asyncio.wait_for(d_task, 10)
+        stop_sim.set()
+        await asyncio.wait_for(s_task, 10)
+        host.shutdown()
+
+
+def plot(
+    path: Path,
+    truth: list[Any],
+    odo: list[Any],
+    goals: list[tuple[float, float, float]],
+    title: str,
+) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    if truth:
+        ax.plot(
+            [p[0] for p in truth],
+            [p[1] for p in truth],
+            "-",
+            color="tab:green",
+            lw=2,
+            alpha=0.7,
+            label="true path (plant)",
+        )
+    if odo:
+        ax.plot(
+            [p[0] for p in odo],
+            [p[1] for p in odo],
+            "--",
+            color="tab:blue",
+            lw=1.5,
+            label="odometry",
+        )
+        step = max(1, len(odo) // 30)
+        xs = [p[0] for p in odo[::step]]
+        ys = [p[1] for p in odo[::step]]
+        th = [p[2] for p in odo[::step]]
+        span = max(
+            max(p[0] for p in odo) - min(p[0] for p in odo),
+            max(p[1] for p in odo) - min(p[1] for p in odo),
+            1.0,
+        )
+        ax.quiver(
+            xs,
+            ys,
+            [math.cos(t) for t in th],
+            [math.sin(t) for t in th],
+            angles="xy",
+            scale_units="xy",
+            scale=20 / span,
+            width=0.004,
+            color="tab:gray",
+            label="heading",
+        )
+    for k, (gx, gy, _gth) in enumerate(goals):
+        ax.plot(gx, gy, "o", color="tab:red", ms=8, label="goals" if k == 0 else None)
+        ax.annotate(f"{k + 1}", (gx, gy), textcoords="offset points", xytext=(6, 6))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def parse_goal(text: str) -> tuple[float, float, float]:
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+        raise CandriveError(
+            f"--goal: expected X,Y,THETA, got {text!r} (use --goal=-1,2,0 for negative values)"
+        )
+    return parts[0], parts[1], parts[2]
+
+
+def main(args: argparse.Namespace, config_path: Path) -> int:
+    cfg = load_config(config_path)
+    if args.plot is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    goals = (
+        [parse_goal(g) for g in args.goal]
+        if args.goal
+        else (DIFF_TOUR if cfg.robot.kind == DIFFERENTIAL else ART_TOUR)
+    )
+    # long articulated goals outlast the default 60 s phase timeout
+    cfg = dataclasses.replace(
+        cfg,
+        control=dataclasses.replace(
+            cfg.control, phase_timeout_s=max(cfg.control.phase_timeout_s, GOAL_TIMEOUT_S)
+        ),
+    )
+    if args.fast:
+        results, final, truth, tpath, opath = run_fast(cfg, goals)
+    else:
+        results, final, truth, tpath, opath = asyncio.run(run_realtime(cfg, goals))
+    out = sys.stderr if args.json else sys.stdout
+    print(
+        f"{'goal':>26s}  {'reached':7s}  {'time':>7s}  {'odo err':>8s}  {'heading':>8s}  "
+        f"{'true err':>8s}",
+        file=out,
+    )
+    for r in results:
+        gx, gy, gth = r.goal
+        print(
+            f"({gx:6.2f}, {gy:6.2f}, {math.degrees(gth):6.1f}°)  {'yes' if r.reached else 'NO':7s}"
+            f"  {r.elapsed_s:6.1f}s  {r.odometry_error_m:7.3f}m  "
+            f"{math.degrees(r.heading_error_rad):7.2f}°  {r.true_error_m:7.3f}m",
+            file=out,
+        )
+    if args.plot is not None:
+        plot(
+            args.plot,
+            tpath,
+            opath,
+            goals,
+            f"candrive demo ({cfg.robot.kind}, {'lockstep' if args.fast else 'real time'})",
+        )
+    all_ok = len(results) == len(goals) and all(r.reached for r in results)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "goals": [r.as_json() for r in results],
+                    "final_pose": {"x": final.x, "y": final.y, "theta": final.theta},
+                    "true_pose": {"x": truth.x, "y": truth.y, "theta": truth.theta},
+                }
+            )
+        )
+    return 0 if all_ok else 1

@@ -1,0 +1,128 @@
+"""candrive demo: the whole job on the embedded default, as a subprocess."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+
+
+def demo(*args: str, timeout: float = 120) -> tuple[int, dict, str]:
+    r = subprocess.run(
+        [sys.executable, "-m", "candrive", "demo", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        cwd="/",
+    )
+    data = json.loads(r.stdout.strip().splitlines()[-1]) if "--json" in args else {}
+    return r.returncode, data, r.stdout + r.stderr
+
+
+def path_length(goals: list[dict]) -> float:
+    pts = [(0.0, 0.0)] + [(g["goal"]["x"], g["goal"]["y"]) for g in goals]
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+
+
+def true_bound(kind: str, goals: list[dict]) -> float:
+    """What the plant's imperfections allow the truth to differ from the odometry by.
+
+    Differential: a 0.2 % left-radius error turns the robot by ε·d/l per metre driven and
+    by ε·Δθ/2 per in-place turn; over a path of length D with turns Θ the heading error
+    stays below ε(D/l + Θ/2), and the position error below D times that, plus ε·D along
+    the track.  Articulated: the seed's odometry ignores the b·φ̇ term; every radian the
+    joint swings turns the front body by up to b/(a·cos φ + b) < 0.6 rad unseen.  A
+    Dubins tour swings the joint by at most ~4·φ_max per goal; bound the error by that
+    heading error times the distance.
+    """
+    d = 1.2 * path_length(goals)  # the driven path is longer than the straight legs
+    if kind == "differential":
+        eps, l = 0.002, 0.40
+        turns = 2 * math.pi * len(goals)
+        return eps * (d / l + turns / 2) * d + eps * d + 0.02
+    return 0.6 * 4 * 0.75 * len(goals) * 0.1 * d + 0.5
+
+
+@pytest.mark.parametrize(
+    ("kind", "args"),
+    [
+        ("differential", ["--goal=-1,2,0", "--goal", "0.5,-0.5,-2", "--goal", "0,0,3"]),
+        (
+            "articulated",
+            [
+                "--config",
+                str(ROOT / "config" / "articulated.yaml"),
+                "--goal=12,-4,-0.6",
+                "--goal=-2,-16,-2.8",
+            ],
+        ),
+    ],
+)
+def test_demo_fast_json(kind: str, args: list[str]) -> None:
+    rc, data, out = demo("--fast", "--json", *args)
+    assert rc == 0, out
+    assert set(data) == {"goals", "final_pose", "true_pose"}
+    tol = 0.01 if kind == "differential" else 0.10
+    htol = 0.01 if kind == "differential" else 0.05
+    bound = true_bound(kind, data["goals"])
+    for g in data["goals"]:
+        assert set(g) == {
+            "goal",
+            "reached",
+            "elapsed_s",
+            "odometry_error_m",
+            "heading_error_rad",
+            "true_error_m",
+        }
+        assert g["reached"] and g["odometry_error_m"] <= tol and g["heading_error_rad"] <= htol
+        assert g["true_error_m"] <= bound, (g, bound)
+    assert data["goals"][0]["goal"] == {"x": -1.0, "y": 2.0, "theta": 0.0} or kind != "differential"
+
+
+def test_demo_default_tours_fast() -> None:
+    for extra in ([], ["--config", str(ROOT / "config" / "articulated.yaml")]):
+        rc, data, out = demo("--fast", "--json", *extra)
+        assert rc == 0, out
+        assert 3 <= len(data["goals"]) <= 4
+        assert sum(g["elapsed_s"] for g in data["goals"]) < 60  # a short tour
+
+
+@pytest.mark.timeout(60)
+def test_demo_realtime() -> None:
+    rc, data, out = demo("--realtime", "--json", "--goal", "1,0,0", timeout=40)
+    assert rc == 0, out
+    (g,) = data["goals"]
+    assert g["reached"] and g["odometry_error_m"] <= 0.01 and g["elapsed_s"] < 20
+    assert g["true_error_m"] <= true_bound("differential", data["goals"])
+
+
+def test_demo_plot_writes_a_png(tmp_path: Path) -> None:
+    png = tmp_path / "demo.png"
+    rc, _, out = demo("--fast", "--goal", "1,1,0", "--plot", str(png))
+    assert rc == 0, out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_unreached_goal_exits_1(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import candrive.demo
+    from candrive.cli import main
+
+    monkeypatch.setattr(candrive.demo, "GOAL_TIMEOUT_S", 1.0)  # 5 m cannot be driven in 1 s
+    rc = main(["demo", "--fast", "--json", "--goal", "5,0,0"])
+    data = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 1 and data["goals"][0]["reached"] is False
+
+
+def test_bad_goal_is_a_clear_error() -> None:
+    rc, _, out = demo("--fast", "--goal", "1,2")
+    assert rc == 1 and "expected X,Y,THETA" in out
