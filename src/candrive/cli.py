@@ -74,40 +74,51 @@ def cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
     import signal
 
+    from candrive.codec import Codec
     from candrive.config import load_config
-    from candrive.plant import DiffPlantParams
+    from candrive.plant import ArticulatedPlantParams, DiffPlantParams
     from candrive.simnode import SimNode
     from candrive.systemd import setup_logging
 
     cfg = load_config(args.config)
-    if cfg.robot.kind != "differential":
-        raise CandriveError(
-            "candrive sim drives the differential robot only, for now",
-            file=args.config,
-            where="robot.kind",
-        )
     setup_logging(args.verbose)
-    from candrive.codec import Codec
-
     codec = Codec(cfg)
-    params = DiffPlantParams(
-        wheel_separation_m=cfg.robot.wheel_separation_m,
-        meters_per_count=cfg.robot.meters_per_count,
-        latency_s=args.latency,
-        tau_s=args.tau,
-        max_wheel_accel_mps2=args.wheel_accel,
-        radius_error_left=args.radius_error_left,
-        radius_error_right=args.radius_error_right,
-        wheelbase_error=args.wheelbase_error,
-        slip_std=args.slip,
-        counter_start=args.counter_start,
-        counter_bits=codec.counter_bits,
-        counter_signed=codec.counter_signed,
-        feedback_period_s=codec.feedback_cycle_s,
-        drop_prob=args.drop,
-        jitter_s=args.jitter,
-        seed=args.seed,
-    )
+    r = cfg.robot
+    params: DiffPlantParams | ArticulatedPlantParams
+    if r.kind == "differential":
+        params = DiffPlantParams(
+            wheel_separation_m=r.wheel_separation_m,
+            meters_per_count=r.meters_per_count,
+            latency_s=args.latency,
+            tau_s=args.tau,
+            max_wheel_accel_mps2=args.wheel_accel,
+            radius_error_left=args.radius_error_left,
+            radius_error_right=args.radius_error_right,
+            wheelbase_error=args.wheelbase_error,
+            slip_std=args.slip,
+            counter_start=args.counter_start,
+            counter_bits=codec.counter_bits,
+            counter_signed=codec.counter_signed,
+            feedback_period_s=codec.feedback_cycle_s,
+            drop_prob=args.drop,
+            jitter_s=args.jitter,
+            seed=args.seed,
+        )
+    else:  # the wheel options do not apply; --tau and --wheel-accel act on the speed
+        params = ArticulatedPlantParams(
+            front_length_m=r.front_length_m,
+            rear_length_m=r.rear_length_m,
+            latency_s=args.latency,
+            tau_speed_s=args.tau,
+            max_accel_mps2=args.wheel_accel,
+            tau_joint_s=0.1,
+            max_joint_rate_radps=r.max_joint_rate_radps,
+            max_joint_angle_rad=r.max_joint_angle_rad,
+            feedback_period_s=codec.feedback_cycle_s,
+            drop_prob=args.drop,
+            jitter_s=args.jitter,
+            seed=args.seed,
+        )
     node = SimNode(
         cfg,
         params,
