@@ -33,6 +33,7 @@ from candrive.errors import CandriveError
 from candrive.kinematics import Pose, angle_diff
 from candrive.lockstep import Lockstep
 from candrive.plant import ArticulatedPlantParams, DiffPlantParams
+from candrive.plotting import pyplot
 from candrive.simnode import SimNode
 from candrive.systemd import SdNotify
 
@@ -215,13 +216,7 @@ def plot(
     goals: list[tuple[float, float, float]],
     title: str,
 ) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
     if truth:
         ax.plot(
@@ -292,10 +287,7 @@ def parse_goal(text: str) -> tuple[float, float, float]:
 def main(args: argparse.Namespace, config_path: Path) -> int:
     cfg = load_config(config_path)
     if args.plot is not None:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+        pyplot()  # fail before the work, not after it
     goals = (
         [parse_goal(g) for g in args.goal]
         if args.goal

@@ -55,6 +55,24 @@ class FeedbackSchedule:
         return t + (self.rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s else 0.0)
 
 
+class _Reports:
+    """What both plants expose of their feedback schedule."""
+
+    schedule: FeedbackSchedule
+
+    @property
+    def next_feedback_t(self) -> float:
+        return self.schedule.next_t
+
+    @property
+    def sent_frames(self) -> int:
+        return self.schedule.sent
+
+    @property
+    def dropped_frames(self) -> int:
+        return self.schedule.dropped
+
+
 @dataclass(frozen=True, slots=True)
 class DiffPlantParams:
     wheel_separation_m: float = 0.40  # the nominal l (the controller's)
@@ -78,7 +96,7 @@ class DiffPlantParams:
 
 
 @dataclass
-class DiffPlant:
+class DiffPlant(_Reports):
     """A differential robot: commands in, true pose and encoder counters out."""
 
     p: DiffPlantParams
@@ -170,18 +188,6 @@ class DiffPlant:
         stamp = self.schedule.due(self.t)
         return None if stamp is None else (stamp, self.raw_counts())
 
-    @property
-    def next_feedback_t(self) -> float:
-        return self.schedule.next_t
-
-    @property
-    def sent_frames(self) -> int:
-        return self.schedule.sent
-
-    @property
-    def dropped_frames(self) -> int:
-        return self.schedule.dropped
-
 
 def _wrap(v: int, bits: int, signed: bool) -> int:
     m = 1 << bits
@@ -212,7 +218,7 @@ class ArticulatedPlantParams:
 
 
 @dataclass
-class ArticulatedPlant:
+class ArticulatedPlant(_Reports):
     """An articulated machine, truth model of INTERFACES.md:
 
     θ̇_front = (v·sin φ + b·φ̇) / (a·cos φ + b), the front-axle midpoint moving at v.
@@ -295,15 +301,3 @@ class ArticulatedPlant:
         """If a feedback frame is due now: (reported timestamp, measurements), else None."""
         stamp = self.schedule.due(self.t)
         return None if stamp is None else (stamp, self.measured())
-
-    @property
-    def next_feedback_t(self) -> float:
-        return self.schedule.next_t
-
-    @property
-    def sent_frames(self) -> int:
-        return self.schedule.sent
-
-    @property
-    def dropped_frames(self) -> int:
-        return self.schedule.dropped

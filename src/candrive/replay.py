@@ -40,6 +40,7 @@ from candrive.ingest import Ingest
 from candrive.kinematics import Pose, wrap_angle
 from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
 from candrive.odometry import OUT_GLITCH, OUT_NONMONO, ArticulatedOdometry, DiffOdometry, Outcome
+from candrive.plotting import pyplot
 
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
 PLOT_POINTS = 20_000
@@ -559,13 +560,7 @@ def _human(res: ReplayResult, out: IO[str]) -> None:
 def plot_trajectory(
     res: ReplayResult, samples: list[tuple[float, float, float]], path: Path, title: str
 ) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
     if samples:
         xs = [s[0] for s in samples]
@@ -613,10 +608,7 @@ def main(args: argparse.Namespace) -> int:
         progress=sys.stderr.isatty(),
     )
     if args.plot is not None:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise CandriveError("--plot needs matplotlib: pip install 'candrive[plot]'") from None
+        pyplot()  # fail before the work, not after it
     csv_file: IO[str] | None = None
     tmp_csv: Path | None = None
     try:
