@@ -33,7 +33,7 @@ from candrive.errors import CandriveError
 from candrive.kinematics import Pose, angle_diff
 from candrive.lockstep import Lockstep
 from candrive.plant import ArticulatedPlantParams, DiffPlantParams
-from candrive.plotting import pyplot
+from candrive.plotting import pyplot, save_xy
 from candrive.simnode import SimNode
 from candrive.systemd import SdNotify
 
@@ -261,15 +261,7 @@ def plot(
     for k, (gx, gy, _gth) in enumerate(goals):
         ax.plot(gx, gy, "o", color="tab:red", ms=8, label="goals" if k == 0 else None)
         ax.annotate(f"{k + 1}", (gx, gy), textcoords="offset points", xytext=(6, 6))
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(title)
-    ax.legend(loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_xy(plt, fig, ax, path, title)
 
 
 def parse_goal(text: str) -> tuple[float, float, float]:

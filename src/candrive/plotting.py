@@ -19,3 +19,16 @@ def pyplot() -> Any:
     except ImportError:
         raise CandriveError(MISSING) from None
     return plt
+
+
+def save_xy(plt: Any, fig: Any, ax: Any, path: Any, title: str) -> None:
+    """Finish a trajectory plot: equal scales, metres on the axes, a legend; write it."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

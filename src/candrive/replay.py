@@ -40,7 +40,7 @@ from candrive.ingest import Ingest
 from candrive.kinematics import Pose, wrap_angle
 from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
 from candrive.odometry import OUT_GLITCH, OUT_NONMONO, ArticulatedOdometry, DiffOdometry, Outcome
-from candrive.plotting import pyplot
+from candrive.plotting import pyplot, save_xy
 
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
 PLOT_POINTS = 20_000
@@ -585,15 +585,7 @@ def plot_trajectory(
         )
         ax.plot(xs[0], ys[0], "o", color="tab:green", ms=9, label="start")
         ax.plot(xs[-1], ys[-1], "s", color="tab:red", ms=9, label="end")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(title)
-    ax.legend(loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_xy(plt, fig, ax, path, title)
 
 
 def main(args: argparse.Namespace) -> int:
