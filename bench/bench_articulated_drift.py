@@ -23,18 +23,9 @@ from candrive.config import load_config
 from candrive.frames import RawFrame
 from candrive.ingest import Ingest
 from candrive.lockstep import Lockstep
-from candrive.plant import ArticulatedPlantParams
 
-PLANT = ArticulatedPlantParams(
-    latency_s=0.02,
-    tau_speed_s=0.1,
-    max_accel_mps2=1.0,
-    tau_joint_s=0.1,
-    max_joint_rate_radps=0.5,
-    feedback_period_s=0.02,
-    step_s=0.002,
-    seed=5,
-)
+# the acceptance test's plant, so the two measure the same machine
+from tests.test_articulated_goto import PLANT
 
 
 def main() -> None:

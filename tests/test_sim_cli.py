@@ -16,10 +16,25 @@ from tests.conftest import ROOT
 @pytest.mark.parametrize("cfg", ["diffdrive.yaml", "articulated.yaml"])
 def test_sim_runs_and_reports(tmp_path: Path, cfg: str) -> None:
     truth = tmp_path / "truth.csv"
-    p = subprocess.Popen([sys.executable, "-m", "candrive", "sim", "--config",
-                          str(ROOT / "config" / cfg), "--interface", "virtual", "--channel",
-                          "sim-cli-test", "--truth-log", str(truth)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "candrive",
+            "sim",
+            "--config",
+            str(ROOT / "config" / cfg),
+            "--interface",
+            "virtual",
+            "--channel",
+            "sim-cli-test",
+            "--truth-log",
+            str(truth),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(2.0)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=10)

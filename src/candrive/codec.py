@@ -468,7 +468,7 @@ class Codec:
                     cfg,
                     role,
                     f"{rr.spec.name} spans [{lo:g}, {hi:g}] "
-                    f"{_ours_unit(role)}, which cannot carry {key} = {limit:g}",
+                    f"{ours_unit(role)}, which cannot carry {key} = {limit:g}",
                 )
 
     # ------------------------------------------------------------------ compiling
@@ -956,7 +956,8 @@ def _side_handler(
     return handle
 
 
-def _ours_unit(role: str) -> str:
+def ours_unit(role: str) -> str:
+    """The contract's unit of a role's candrive value."""
     if role.endswith("count"):
         return "counts"
     if "joint" in role or "theta" in role:
@@ -968,11 +969,6 @@ def _ours_unit(role: str) -> str:
     if role.startswith("status") or role in ("control_command", "cmd_alive"):
         return ""
     return "m/s"
-
-
-def ours_unit(role: str) -> str:
-    """The contract's unit of a role's candrive value."""
-    return _ours_unit(role)
 
 
 def load_dbc(cfg: Config) -> Any:

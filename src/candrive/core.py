@@ -113,7 +113,6 @@ class DriveCore:
         self._due: dict[str, float] = {}
         self._stale = False
         self._bus_error = False
-        self.last_command: OutFrame | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -255,7 +254,6 @@ class DriveCore:
         if frames:
             out.extend(frames)
             self.counters.commands_sent += 1
-            self.last_command = frames[0]
         out.extend(self._outputs(now))
         return out
 

@@ -96,11 +96,8 @@ class Daemon:
         self._saved_counts: tuple[int, int] | None = None
         self._counts_checked = False
         self._throttle = Throttle(log)
-        self.started_at = time.monotonic()
-        self.ready_at: float | None = None
         self.frames_received = 0
         self.frames_filtered = 0
-        self.rx_backpressure = 0
         self._soft_filter = not kernel_filtered(self.interface)
         self._filter_ids = self.codec.input_ids
 
@@ -129,7 +126,6 @@ class Daemon:
                 )
         self.core = DriveCore(self.cfg, self.codec, start)
         self._open()  # the first attempt, whether or not it succeeds
-        self.ready_at = time.monotonic()
         self.notify.notify("READY=1", f"STATUS={self.status()}")
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -289,7 +285,6 @@ class Daemon:
             while len(inbox) >= RX_INBOX and not stop.is_set():
                 # the loop is behind: stop reading (backpressure; the bus buffers, and a
                 # real socket's overflow is the kernel's to count) rather than drop here
-                self.rx_backpressure += 1
                 time.sleep(0.001)
             was_empty = not inbox
             inbox.append((msg, time.monotonic()))
