@@ -30,6 +30,7 @@ from tests.logsynth import (
     diff_motion,
     enc_frame,
     machine_state,
+    wrapping_start,
     write_log,
 )
 
@@ -81,7 +82,7 @@ def every_class_lines(rng: random.Random, kind: str) -> list[Line]:
     t = T0_US
     if kind == "differential":
         incs = diff_motion(seed=rng.randrange(1000), nframes=1500)
-        frames = list(diff_log_lines(incs, start_count=2**31 - 40_000, seed=3))
+        frames = list(diff_log_lines(incs, start_count=wrapping_start(incs), seed=3))
     else:
         frames = list(art_log_lines(art_motion(rng.randrange(1000), 800, 200_000), seed=4))
     fb_id = 0x100 if kind == "differential" else 0x110
@@ -219,7 +220,10 @@ def test_fast_equals_reference_split_feedback(
     rng = random.Random(9)
     incs = diff_motion(seed=3, nframes=3000, per_frame_max=400)
     lines: list[Line] = []
-    cl = cr = (1 << 24) - 30_000
+    peak = max(itertools.accumulate(a for a, _ in incs))
+    low = min(itertools.accumulate(a for a, _ in incs))
+    # the left counter crosses the 24-bit wrap during the run (up or down)
+    cl = cr = (1 << 24) - peak // 2 if peak >= -low else -low // 2
     t = T0_US
     for k, (a, b) in enumerate([(0, 0), *incs]):
         cl += a
