@@ -344,3 +344,20 @@ def test_articulated_joint_beyond_half_pi_is_out_of_range(art_codec: Codec) -> N
         art_codec.classify(RawFrame(0x110, m.encode({"Speed": 1.0, "JointAngle": -2.0})))[0]
         is FrameClass.OUT_OF_RANGE
     )
+
+
+@pytest.mark.parametrize("name", ["diffdrive.dbc", "articulated.dbc"])
+def test_cantools_dump_is_clean(name: str) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(ROOT / "dbc" / name)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0 and not r.stderr.strip(), r.stderr
+    for msg in ("GOAL_POSE", "DRIVE_CONTROL", "SET_POSE", "POSE", "DRIVE_STATUS", "VELOCITY"):
+        assert f"Name:           {msg}" in r.stdout
+    assert "Cycle time:" in r.stdout
