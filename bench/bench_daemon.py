@@ -2,11 +2,16 @@
 
     .venv/bin/python bench/bench_daemon.py
 
-* CPU µs per feedback frame through the shell and the core (``Daemon._handle``: the
-  soft filter, bus-health, classification, odometry, controller inputs), against a
-  straightforward python-can Listener that decodes with cantools and integrates in
-  Python (what a Notifier would call), both fed the same pre-built frames directly, so
-  the virtual bus's per-send deepcopy (~5 µs) is in neither.
+* CPU µs per feedback frame through the shell and the core, against a straightforward
+  python-can Notifier whose Listener decodes with cantools and integrates in Python,
+  both fed the same pre-built frames, in the same run, two ways:
+  - through a socket, as on socketcan: datagrams of struct can_frame with SO_TIMESTAMPNS
+    (a Unix datagram pair: this kernel has no CAN).  The baseline receives as python-can's
+    SocketcanBus does (select, then ``capture_message``); the daemon as it does on
+    socketcan (``loop.add_reader`` and :class:`candrive.bus.SocketReader`);
+  - from an in-memory bus without a file descriptor (the daemon's reader-thread
+    fallback for the virtual bus), so the virtual bus's per-send deepcopy (~5 µs) is in
+    neither.
 * Tick jitter: the deviation of WHEEL_SPEED_CMD frames from their nominal period, p50
   and p99, while a feeder sends 1 kHz feedback on the virtual bus.
 * Start-up time from exec to READY=1 and the RSS, for `candrive run` as a process.
@@ -17,10 +22,13 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import select
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 
@@ -28,6 +36,8 @@ import _common
 import can
 import cantools
 import numpy as np
+from can.interfaces.socketcan.constants import SO_TIMESTAMPNS
+from can.interfaces.socketcan.socketcan import capture_message
 
 from candrive.config import load_config
 from candrive.daemon import Daemon
@@ -102,6 +112,7 @@ class ListBus(can.BusABC):
 
 
 def cpu_per_frame() -> tuple[float, float]:
+    """The in-memory path: a reader thread on a bus without a file descriptor."""
     fr = frames()
     # baseline: a python-can Notifier thread calling a cantools + Python odometry listener
     bus = ListBus(fr)
@@ -135,6 +146,120 @@ def cpu_per_frame() -> tuple[float, float]:
             return t
         finally:
             dmod.open_bus = real
+
+    td = asyncio.run(run())
+    return tb, td
+
+
+# ---------------------------------------------------------------- through a socket
+def can_frames() -> list[bytes]:
+    """The same feedback frames as struct can_frame datagrams."""
+    out = []
+    for m in frames():
+        out.append(struct.pack("=IB3x", m.arbitration_id, 8) + bytes(m.data))
+    return out
+
+
+def socket_pair() -> tuple[socket.socket, socket.socket]:
+    """A datagram pair standing in for a raw CAN socket (this kernel has no CAN):
+    the same datagrams and the same SO_TIMESTAMPNS ancillary data."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    b.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    return a, b
+
+
+class Writer(threading.Thread):
+    """Feeds the datagrams (blocking when the receiver is behind); its own CPU time is
+    measured so that it can be taken out of the process's."""
+
+    def __init__(self, sock: socket.socket, data: list[bytes]) -> None:
+        super().__init__(daemon=True)
+        self.sock, self.data, self.cpu_s = sock, data, 0.0
+
+    def run(self) -> None:
+        t0 = time.thread_time()
+        send = self.sock.send
+        for d in self.data:
+            send(d)
+        self.cpu_s = time.thread_time() - t0
+
+
+class SocketLikeBus(can.BusABC):
+    """python-can's SocketcanBus receive (select, then capture_message) on any socket."""
+
+    def __init__(self, sock: socket.socket, **kw: object) -> None:
+        super().__init__(channel="pair")
+        self.socket = sock
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        ready, _, _ = select.select([self.socket], [], [], timeout)
+        if ready:
+            return capture_message(self.socket), False
+        return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def fileno(self) -> int:
+        return self.socket.fileno()
+
+
+def cpu_per_frame_socket() -> tuple[float, float]:
+    """Both read the same datagrams through a socket, as on socketcan."""
+    data = can_frames()
+    # baseline: Notifier thread → select + capture_message → cantools → Python odometry
+    a, b = socket_pair()
+    bus = SocketLikeBus(b)
+    base = Baseline()
+    seen = [0]
+
+    class Counting(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            base.on_message_received(msg)
+            seen[0] += 1
+
+    w = Writer(a, data)
+    t0 = time.process_time()
+    notifier = can.Notifier(bus, [Counting()], timeout=0.01)
+    w.start()
+    while seen[0] < N:
+        time.sleep(0.01)
+    notifier.stop()
+    w.join()
+    tb = (time.process_time() - t0 - w.cpu_s) / N * 1e6
+    a.close()
+    b.close()
+
+    cfg = load_config(CFG_PATH)
+    import candrive.daemon as dmod
+
+    async def run() -> float:
+        a, b = socket_pair()
+        sb = SocketLikeBus(b)
+        real_open, real_raw = dmod.open_bus, dmod.raw_can_socket
+        dmod.open_bus = lambda *a, **k: sb  # type: ignore[assignment]
+        dmod.raw_can_socket = lambda bus: bus.socket  # the AF_CAN check, for the pair
+        try:
+            d = Daemon(
+                cfg, interface="socketcan", channel="pair", notifier=SdNotify({}), restore=False
+            )
+            w = Writer(a, data)
+            t0 = time.process_time()
+            task = asyncio.create_task(d.run())
+            await asyncio.sleep(0)
+            w.start()
+            while d.frames_received < N:
+                await asyncio.sleep(0.01)
+            t = (time.process_time() - t0 - w.cpu_s) / N * 1e6
+            d.request_stop()
+            await task
+            w.join()
+            assert d.core is not None and d.core.ingest.frames.counts["feedback"] == N
+            return t
+        finally:
+            dmod.open_bus, dmod.raw_can_socket = real_open, real_raw
+            a.close()
+            b.close()
 
     td = asyncio.run(run())
     return tb, td
@@ -223,15 +348,23 @@ def startup() -> tuple[float, float]:
 
 
 def main() -> None:
-    tb, td = cpu_per_frame()
     print(
-        f"CPU per feedback frame ({N:,} pre-built frames from an in-memory bus, "
-        "no deepcopy; process CPU time, all threads):"
+        f"CPU per feedback frame ({N:,} pre-built frames; process CPU time, all threads, "
+        "less the feeder's own):"
     )
-    print(f"  baseline python-can Notifier + cantools + Python odometry: {tb:6.2f} µs")
+    tb, td = cpu_per_frame_socket()
+    print("  through a socket (select/epoll + recvmsg + SO_TIMESTAMPNS, as on socketcan):")
+    print(f"    baseline python-can Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
     print(
-        f"  candrive daemon (reader thread → loop → shell → core):      {td:6.2f} µs  "
-        f"({tb / td:.2f}× the baseline's CPU)"
+        f"    candrive daemon (add_reader → SocketReader → shell → core):            {td:6.2f} µs"
+        f"  ({tb / td:.2f}× less CPU)"
+    )
+    tb, td = cpu_per_frame()
+    print("  from an in-memory bus (no file descriptor, no deepcopy):")
+    print(f"    baseline python-can Notifier + cantools + Python odometry:           {tb:6.2f} µs")
+    print(
+        f"    candrive daemon (reader thread → loop → shell → core):                {td:6.2f} µs"
+        f"  ({tb / td:.2f}× less CPU)"
     )
     p50, p99, n = tick_jitter()
     print(

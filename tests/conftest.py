@@ -90,3 +90,13 @@ def write_config(
 
 
 DELETE = object()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Where the vcan tier is required (inside the VM runner), a skip is a failure."""
+    if not os.environ.get("CANDRIVE_REQUIRE_VCAN"):
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    skipped = reporter.stats.get("skipped", []) if reporter is not None else []
+    if skipped and session.exitstatus == 0:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

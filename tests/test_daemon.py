@@ -185,6 +185,27 @@ def test_sd_notify_sequence(tmp_path: Path, abstract: bool) -> None:
     assert all(not m.startswith("STOPPING") for m in texts[:-1])
 
 
+def test_a_notify_socket_nobody_reads_never_stalls_the_loop(tmp_path: Path) -> None:
+    """Its queue fills after ~10 datagrams; WATCHDOG=1 is then dropped, never waited on."""
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    addr = str(tmp_path / "notify.sock")
+    sock.bind(addr)
+    env = {"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "20000", "WATCHDOG_PID": str(os.getpid())}
+    notifier = SdNotify(env)
+
+    async def body() -> None:
+        async with running(daemon_config(tmp_path), notifier=notifier) as (daemon, _n, host):
+            t0 = host.goal(0.5, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.ctl.goals_reached == 1, 20)
+            cmds = host.frames(0x200, t0)
+            span = cmds[-1][0] - cmds[0][0]
+            assert len(cmds) == pytest.approx(span / PERIOD, rel=0.2)
+
+    arun(body())
+    sock.close()
+    assert notifier.dropped > 50  # WATCHDOG=1 every 10 ms, nobody reading
+
+
 def test_watchdog_pid_mismatch_disables_it() -> None:
     n = SdNotify({"NOTIFY_SOCKET": "/nonexistent", "WATCHDOG_USEC": "1000000", "WATCHDOG_PID": "1"})
     assert n.watchdog_interval_s is None

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import errno
 import logging
+import socket
+import struct
 from typing import Any
 
 import can
 
-from candrive.frames import OutFrame
+from candrive.frames import OutFrame, RawFrame
 
 log = logging.getLogger(__name__)
 
@@ -114,4 +116,77 @@ def os_errno(exc: BaseException) -> int | None:
         return cause.errno
     if isinstance(exc, OSError):
         return exc.errno
+    return None
+
+
+# ---------------------------------------------------------------- the socketcan hot path
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CANFD_MTU = 72
+_HEAD = struct.Struct("=IB")  # struct can_frame: can_id, len (then pad, res0, len8_dlc)
+_TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS: tv_sec, tv_nsec
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+
+class SocketReader:
+    """Reads ``struct can_frame`` datagrams straight off a bus's raw CAN socket.
+
+    The daemon's receive hot path on socketcan: one ``recvmsg`` per frame, no
+    ``can.Message``.  It gives exactly what python-can's ``capture_message`` gives (the
+    same ID masking, flags, data and float timestamp; ``tests/vcan`` and
+    ``tests/test_bus.py`` check this frame for frame) for a fraction of the cost.
+    The socket stays as python-can configured it (filters, error mask, timestamps);
+    reads are non-blocking through ``MSG_DONTWAIT``.
+    """
+
+    __slots__ = ("sock",)
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+
+    def recv(self) -> tuple[RawFrame, float | None] | None:
+        """The next frame and its kernel timestamp (s; None if the kernel gave none),
+        or None when no frame is queued.
+
+        Raises OSError when the interface is down or gone (ENETDOWN, ENODEV).
+        """
+        try:
+            cf, anc, _flags, _addr = self.sock.recvmsg(CANFD_MTU, _ANC_SIZE, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return None
+        return parse_can_frame(cf, anc)
+
+
+def parse_can_frame(cf: bytes, anc: list[tuple[int, int, bytes]]) -> tuple[RawFrame, float | None]:
+    """One datagram of a raw CAN socket (and its ancillary data) as a frame and time."""
+    can_id, n = _HEAD.unpack_from(cf)
+    ts = None
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            ts = sec + nsec * 1e-9
+    eff = bool(can_id & CAN_EFF_FLAG)
+    rtr = bool(can_id & CAN_RTR_FLAG)
+    if n > 8 and n not in _FD_LENGTHS:  # as python-can: up to the next CAN FD length
+        n = min((k for k in _FD_LENGTHS if k >= n), default=64)
+    frame = RawFrame(
+        can_id & (0x1FFFFFFF if eff else 0x7FF),
+        b"" if rtr else cf[8 : 8 + n],  # a remote frame carries no data
+        eff,
+        rtr,
+        bool(can_id & CAN_ERR_FLAG),
+        len(cf) == CANFD_MTU,
+    )
+    return frame, ts
+
+
+def raw_can_socket(bus: Any) -> socket.socket | None:
+    """The raw AF_CAN socket of a python-can socketcan bus, else None."""
+    sock = getattr(bus, "socket", None)
+    af_can = getattr(socket, "AF_CAN", None)
+    if isinstance(sock, socket.socket) and af_can is not None and sock.family == af_can:
+        return sock
     return None

@@ -38,12 +38,14 @@ import can
 from candrive import state as state_file
 from candrive.bus import (
     LOST_ERRNOS,
+    SocketReader,
     bus_fileno,
     error_frame_health,
     kernel_filtered,
     open_bus,
     os_errno,
     passes_filters,
+    raw_can_socket,
     to_message,
 )
 from candrive.codec import Codec
@@ -93,6 +95,7 @@ class Daemon:
         self._lost: asyncio.Event | None = None
         self._stop: asyncio.Event | None = None
         self._send_fail_since: float | None = None
+        self._recovering = False  # lost or absent, and no frame has gone out since
         self._saved_counts: tuple[int, int] | None = None
         self._counts_checked = False
         self._throttle = Throttle(log)
@@ -162,6 +165,7 @@ class Daemon:
                     await asyncio.sleep(self.period_s)
         self.notify.notify("STOPPING=1", f"STATUS=stopping; {self.status()}")
         if core is not None:
+            log.info("stopped: %s", self.summary())
             try:
                 state_file.save(self.cfg.state.file, core.pose, core.ingest.odometry.last_raw())
             except OSError as e:
@@ -193,8 +197,6 @@ class Daemon:
                 log.error("bus %s/%s unavailable: %s; retrying", self.interface, self.channel, e)
             self.bus_health = new
             return False
-        if self.bus_health not in ("closed", "open"):
-            log.info("bus %s/%s open again", self.interface, self.channel)
         self.bus_health = "open"
         return True
 
@@ -206,8 +208,9 @@ class Daemon:
 
     def _bus_lost(self, why: BaseException | str) -> None:
         now = time.monotonic()
-        if self.bus_health == "open":
-            log.error("bus %s/%s lost: %s", self.interface, self.channel, why)
+        if not self._recovering:
+            log.error("bus %s/%s lost: %s; re-opening", self.interface, self.channel, why)
+        self._recovering = True
         self.bus_health = "lost"
         assert self.core is not None and self._lost is not None
         self.core.bus_error(now, True)
@@ -219,6 +222,7 @@ class Daemon:
         backoff = BACKOFF_MIN_S
         while True:
             if self.bus is None and not self._open():
+                self._recovering = True
                 self.core.bus_error(time.monotonic(), True)
                 await asyncio.sleep(backoff)
                 backoff = min(backoff * 2, BACKOFF_MAX_S)
@@ -226,10 +230,13 @@ class Daemon:
             backoff = BACKOFF_MIN_S
             self._lost.clear()
             bus = self.bus
-            fd = bus_fileno(bus)
+            raw = raw_can_socket(bus)
+            fd = raw.fileno() if raw is not None else bus_fileno(bus)
             stop_reader = threading.Event()
             thread: threading.Thread | None = None
-            if fd is not None:
+            if raw is not None:  # socketcan: read the socket ourselves (the hot path)
+                loop.add_reader(raw.fileno(), self._on_readable_raw, SocketReader(raw))
+            elif fd is not None:
                 loop.add_reader(fd, self._on_readable, bus)
             else:
                 inbox: deque[tuple[Any, float]] = deque()
@@ -263,6 +270,22 @@ class Daemon:
             if msg is None:
                 return
             self._handle(msg, time.monotonic())
+
+    def _on_readable_raw(self, reader: SocketReader) -> None:
+        """The socketcan hot path: drain the raw socket without building can.Message."""
+        handle = self._handle_frame
+        monotonic = time.monotonic
+        for _ in range(READ_BATCH):
+            try:
+                got = reader.recv()
+            except OSError as e:
+                self._bus_lost(e)
+                return
+            if got is None:
+                return
+            now = monotonic()
+            frame, ts = got
+            handle(frame, round(ts * 1e6) if ts is not None else round(now * 1e6), now)
 
     def _reader_thread(
         self,
@@ -298,11 +321,17 @@ class Daemon:
             self._handle(msg, now)
 
     def _handle(self, msg: Any, now: float) -> None:
-        core = self.core
-        assert core is not None
+        """A python-can message (the virtual bus and other interfaces)."""
         if self._soft_filter and not passes_filters(msg, self._filter_ids):
             self.frames_filtered += 1
             return
+        ts = msg.timestamp
+        t_us = round(ts * 1e6) if ts is not None and math.isfinite(ts) else round(now * 1e6)
+        self._handle_frame(msg, t_us, now)
+
+    def _handle_frame(self, msg: Any, t_us: int, now: float) -> None:
+        core = self.core
+        assert core is not None
         self.frames_received += 1
         if msg.is_error_frame:
             health = error_frame_health(msg)
@@ -314,8 +343,6 @@ class Daemon:
                 core.error_passive(now)
             elif health == "recovered":
                 core.bus_error(now, False)
-        ts = msg.timestamp
-        t_us = round(ts * 1e6) if ts is not None and math.isfinite(ts) else round(now * 1e6)
         core.receive(msg, t_us, now)
 
     # ------------------------------------------------------------------ tick and send
@@ -375,8 +402,12 @@ class Daemon:
                 elif now - self._send_fail_since > PERSISTENT_SEND_FAILURE_S:
                     core.bus_error(now, True)
                 continue
-            if self._send_fail_since is not None:
+            if self._send_fail_since is not None or self._recovering:
+                # a frame went out: the bus works again (the fault stays latched)
+                if self._recovering:
+                    log.info("bus %s/%s back: sending again", self.interface, self.channel)
                 self._send_fail_since = None
+                self._recovering = False
                 if self.bus_health == "open":
                     core.bus_error(now, False)
 
@@ -416,6 +447,18 @@ class Daemon:
                 now_counts,
                 self._saved_counts,
             )
+
+    def summary(self) -> str:
+        """One line of totals: frames received (by class), filtered, commands formed and dropped."""
+        core = self.core
+        assert core is not None
+        by_class = " ".join(f"{k}={v}" for k, v in core.ingest.frames.as_dict().items() if v)
+        c = core.counters
+        return (
+            f"frames received {self.frames_received} ({by_class or 'none'}), "
+            f"filtered {self.frames_filtered}; commands formed {c.commands_sent}, "
+            f"dropped {c.send_dropped}"
+        )
 
     def status(self) -> str:
         core = self.core

@@ -17,7 +17,7 @@ from typing import IO, Any
 
 import can
 
-from candrive.bus import open_bus, to_message
+from candrive.bus import LOST_ERRNOS, open_bus, os_errno, to_message
 from candrive.codec import Codec
 from candrive.config import Config
 from candrive.kinematics import Pose
@@ -54,31 +54,43 @@ class SimNode:
         self.sent = 0
         self.feedback_enabled = True
         self.bus: Any = None
+        self._down = False
 
     async def run(self, stop: asyncio.Event) -> int:
-        """Run until ``stop`` is set; returns the number of feedback frames sent."""
-        self.bus = open_bus(self.interface, self.channel)
-        t0 = time.monotonic()
+        """Run until ``stop`` is set; returns the number of feedback frames sent.
+
+        Like real drive electronics, the node outlives its bus: if the interface goes
+        down or disappears it closes the bus and re-opens it every 0.1 s (its plant's
+        watchdog stops the wheels meanwhile, since no command arrives).
+        """
         cmd_ids = set(self.codec.command_ids)
+        self.bus = open_bus(self.interface, self.channel, filter_ids=frozenset(cmd_ids))
+        t0 = time.monotonic()
         out: IO[str] | None = None
         if self.truth_log is not None:
             out = open(self.truth_log, "w", encoding="ascii")  # noqa: SIM115
             out.write("t,x,y,theta\n")
         last_truth = -1.0
+        retry_at = 0.0
         try:
             while not stop.is_set():
                 now = time.monotonic() - t0
-                while True:
-                    msg = self.bus.recv(timeout=0)
-                    if msg is None:
-                        break
-                    if msg.arbitration_id in cmd_ids and not msg.is_error_frame:
-                        d = self.codec.decode_command(msg.arbitration_id, bytes(msg.data))
-                        if d is not None:
-                            self._command(now, d)
+                if self.bus is None and now >= retry_at:
+                    try:
+                        self.bus = open_bus(
+                            self.interface, self.channel, filter_ids=frozenset(cmd_ids)
+                        )
+                    except (can.CanError, OSError, ValueError):
+                        retry_at = now + 0.1
+                if self.bus is not None:
+                    try:
+                        self._receive(now, cmd_ids)
+                    except (can.CanError, OSError, ValueError) as e:
+                        self._lost(e)
+                        retry_at = now + 0.1
                 self.plant.advance(now)
                 fb = self.plant.feedback_due()
-                if fb is not None and self.feedback_enabled:
+                if fb is not None and self.feedback_enabled and self.bus is not None:
                     _, values = fb
                     if isinstance(self.plant, DiffPlant):
                         frames = self.codec.encode_counts(int(values[0]), int(values[1]))
@@ -88,7 +100,14 @@ class SimNode:
                         try:
                             self.bus.send(to_message(f), timeout=0)
                             self.sent += 1
+                            if self._down:
+                                self._down = False
+                                log.info("bus %s/%s back", self.interface, self.channel)
                         except (can.CanError, OSError) as e:
+                            if os_errno(e) in LOST_ERRNOS:
+                                self._lost(e)
+                                retry_at = now + 0.1
+                                break
                             log.warning("feedback not sent: %s", e)
                 if now - last_truth >= 0.02:
                     p = self.plant.pose
@@ -101,9 +120,28 @@ class SimNode:
         finally:
             if out is not None:
                 out.close()
-            with contextlib.suppress(Exception):
-                self.bus.shutdown()
+            if self.bus is not None:
+                with contextlib.suppress(Exception):
+                    self.bus.shutdown()
         return self.sent
+
+    def _receive(self, now: float, cmd_ids: set[int]) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return
+            if msg.arbitration_id in cmd_ids and not msg.is_error_frame:
+                d = self.codec.decode_command(msg.arbitration_id, bytes(msg.data))
+                if d is not None:
+                    self._command(now, d)
+
+    def _lost(self, e: BaseException) -> None:
+        if not self._down:
+            log.warning("bus %s/%s lost: %s; re-opening", self.interface, self.channel, e)
+        self._down = True
+        bus, self.bus = self.bus, None
+        with contextlib.suppress(Exception):
+            bus.shutdown()
 
     def _command(self, now: float, d: dict[str, float | None]) -> None:
         plant = self.plant

@@ -27,7 +27,12 @@ class SdNotify:
         self._sock: socket.socket | None = None
         if addr:
             self.address = "\0" + addr[1:] if addr.startswith("@") else addr
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            # non-blocking: a notify socket nobody reads (its queue holds ~10 datagrams)
+            # must never stall the loop that drives the wheels; the datagram is dropped
+            self._sock = socket.socket(
+                socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+            )
+        self.dropped = 0
         usec = env.get("WATCHDOG_USEC", "")
         pid = env.get("WATCHDOG_PID", "")
         self.watchdog_interval_s: float | None = None
@@ -49,6 +54,7 @@ class SdNotify:
             self._sock.sendto("\n".join(fields).encode(), self.address)
             return True
         except OSError:
+            self.dropped += 1
             return False
 
     def close(self) -> None:

@@ -1,0 +1,389 @@
+"""The SocketCAN tier: separate processes on a real kernel vcan0.
+
+Run on a machine with vcan0 (``pytest -m vcan``) or through the VM runner
+(``tests/vcan/run-in-vm.sh .venv/bin/python -m pytest -m vcan``).  Every test skips,
+with the reason, where vcan0 is absent, and fails instead under CANDRIVE_REQUIRE_VCAN=1.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.vcan.tools import (
+    CLEAR_FAULT,
+    CMD_ID,
+    FAULT_BUS_ERROR,
+    FEEDBACK_ID,
+    INPUT_IDS,
+    POSE_ID,
+    START_TIMEOUT_S,
+    STATE_ARRIVED,
+    STATE_FAULT,
+    VCAN,
+    Candump,
+    Daemon,
+    Monitor,
+    Sim,
+    assert_pose_equal,
+    candrive,
+    cansend,
+    control,
+    decode,
+    goal,
+    ip,
+    is_zero_command,
+    replay,
+    require_vcan,
+    vcan_config,
+)
+
+pytestmark = pytest.mark.vcan
+
+DRIVE_TIMEOUT_S = 120.0
+
+
+def wait_feedback(mon: Monitor, n: int = 20) -> None:
+    mon.wait("the plant's feedback", lambda: len(mon.of(FEEDBACK_ID)) >= n, START_TIMEOUT_S)
+
+
+def wait_driving(mon: Monitor, since: float, seconds: float) -> None:
+    """Until non-zero commands have gone out for ``seconds``."""
+
+    def pred() -> bool:
+        moving = [f for f in mon.of(CMD_ID, since) if not is_zero_command(f.data)]
+        return bool(moving) and moving[-1].t - moving[0].t >= seconds
+
+    mon.wait("a drive", pred, DRIVE_TIMEOUT_S)
+
+
+def last_pose(frames: list[tuple[float, int, bytes]]) -> dict[str, Any]:
+    poses = [f for f in frames if f[1] == POSE_ID]
+    assert poses, "no POSE frame in the log"
+    return decode(poses[-1])
+
+
+def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: Path) -> None:
+    """`candrive run` and `candrive sim` as processes; the goal comes from cansend."""
+    cfg = vcan_config(tmp_path)
+    dump = Candump(tmp_path)
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp_path)
+        sim = Sim(cfg, tmp_path)
+        try:
+            wait_feedback(mon)
+            t = time.time()
+            goal(1.0, 0.5, 0.0)
+            status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+            assert status["GoalsReached"] == 1
+            time.sleep(0.5)
+        finally:
+            assert sim.stop() == 0, sim.output()
+            assert daemon.stop() == 0, daemon.output()
+            dump.stop(signal.SIGINT)
+    frames = dump.frames()
+    pose = last_pose(frames)
+    # the POSE frames show arrival, within the tolerance and the signal's resolution
+    assert math.hypot(pose["X"] - 1.0, pose["Y"] - 0.5) <= 0.01 + 0.0015
+    assert abs(pose["Theta"]) <= 0.01 + 0.0001
+    # candrive replay of the candump log reproduces the daemon's final POSE
+    res = replay(cfg, dump.path)
+    assert_pose_equal(pose, res["final_pose"])
+    # every feedback frame on the bus reached the daemon
+    n_fb = sum(1 for f in frames if f[1] == FEEDBACK_ID)
+    assert daemon.summary()["feedback"] == n_fb == res["frames"]["feedback"] == sim.sent()
+
+
+def field_log(tmp: Path) -> Path:
+    """Six seconds of the recorded field log around the left counter's wrap (t = 20 s)."""
+    lines = (ROOT / "tests" / "data" / "diffdrive_wrap.log").read_text().splitlines()
+    t0 = float(lines[0].split()[0].strip("()"))
+    keep = [ln for ln in lines if 17.0 <= float(ln.split()[0].strip("()")) - t0 < 23.0]
+    out = tmp / "field.log"
+    out.write_text("\n".join(keep) + "\n")
+    return out
+
+
+def test_canplayer_field_log_through_the_daemon_equals_replay(tmp_path: Path) -> None:
+    """canplayer plays a field log onto vcan0; the daemon's final POSE equals replay's."""
+    cfg = vcan_config(tmp_path)
+    log = field_log(tmp_path)
+    expected = replay(cfg, log)
+    assert expected["frames"]["feedback"] == 600 and expected["frames"]["unknown_id"] > 0
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp_path)
+        try:
+            r = subprocess.run(
+                ["canplayer", "-I", str(log), f"{VCAN}=can0"], timeout=120, capture_output=True
+            )
+            assert r.returncode == 0, r.stderr
+            t = time.time()
+            mon.wait("POSE after the log", lambda: len(mon.of(POSE_ID, t + 0.3)) > 0, 60)
+            last = mon.last(POSE_ID)
+            assert last is not None
+            published = decode(last)
+        finally:
+            assert daemon.stop() == 0, daemon.output()
+    assert_pose_equal(published, expected["final_pose"])
+    counts = daemon.summary()
+    assert counts["feedback"] == 600
+    assert "unknown_id" not in counts  # the kernel filters kept the foreign IDs out
+
+
+def test_sigterm_during_a_drive_stops_the_wheels_before_exit(tmp_path: Path) -> None:
+    cfg = vcan_config(tmp_path)
+    dump = Candump(tmp_path)
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp_path)
+        sim = Sim(cfg, tmp_path)
+        try:
+            wait_feedback(mon)
+            t = time.time()
+            goal(3.0, 0.0, 0.0)
+            wait_driving(mon, t, 1.0)
+            sig_at = time.time()
+            assert daemon.stop(signal.SIGTERM) == 0, daemon.output()
+            exited_at = daemon.exited_at
+            assert exited_at is not None
+            time.sleep(0.5)
+        finally:
+            sim.stop()
+            daemon.stop(signal.SIGKILL)
+            dump.stop(signal.SIGINT)
+    cmds = [(t, is_zero_command(d)) for t, i, d in dump.frames() if i == CMD_ID]
+    before = [z for t, z in cmds if t < sig_at]
+    assert before and not before[-1], "the robot was not driving when SIGTERM came"
+    after = [(t, z) for t, z in cmds if t >= sig_at]
+    zeros = [t for t, z in after if z]
+    assert len(zeros) >= 3, after
+    first_zero = zeros[0]
+    assert all(z for t, z in after if t >= first_zero), "a non-zero command after the zeros"
+    assert all(t <= exited_at for t, _ in after), "a command after the process exited"
+    assert "stopped: frames received" in daemon.output()
+
+
+def test_sigkill_then_candrive_zero_and_the_restart_restores_the_pose(tmp_path: Path) -> None:
+    cfg = vcan_config(tmp_path)
+    dump = Candump(tmp_path)
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp_path)
+        sim = Sim(cfg, tmp_path)
+        try:
+            wait_feedback(mon)
+            t = time.time()
+            goal(4.0, 0.0, 0.0)
+            wait_driving(mon, t, 2.0)
+            daemon.stop(signal.SIGKILL)
+            killed = time.time()
+            last = mon.last(POSE_ID)
+            assert last is not None and decode(last)["X"] > 0.3
+            published = decode(last)
+            # what the unit's ExecStopPost runs
+            z = subprocess.run(
+                candrive("zero", "--config", str(cfg), "--channel", VCAN),
+                timeout=START_TIMEOUT_S,
+                capture_output=True,
+                text=True,
+            )
+            assert z.returncode == 0, z.stderr
+            time.sleep(0.2)
+            after = mon.of(CMD_ID, killed)
+            assert after and all(is_zero_command(f.data) for f in after), after
+            # the restart restores the persisted pose
+            restart_t = time.time()
+            daemon2 = Daemon(cfg, tmp_path, name="daemon2")
+            try:
+                mon.wait("POSE after restart", lambda: bool(mon.of(POSE_ID, restart_t)), 60)
+                restored = decode(mon.of(POSE_ID, restart_t)[0])
+            finally:
+                assert daemon2.stop() == 0, daemon2.output()
+        finally:
+            sim.stop()
+            daemon.kill()
+            dump.stop(signal.SIGINT)
+    # INTERFACES.md: within max_wheel_speed_mps × (state.interval_s + 0.5 s) = 1.0 m
+    err = math.hypot(restored["X"] - published["X"], restored["Y"] - published["Y"])
+    assert err <= 1.0 * (0.5 + 0.5), (restored, published)
+    assert restored["X"] > 0.2  # not the origin: without persistence this would be metres off
+
+
+def test_link_down_up_and_delete_recreate_during_a_drive(tmp_path: Path) -> None:
+    """BUS_ERROR latched, zero commands only, receiving again, CLEAR_FAULT, drive again."""
+    cfg = vcan_config(tmp_path)
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp_path)
+        sim = Sim(cfg, tmp_path)
+        try:
+            wait_feedback(mon)
+            t = time.time()
+            goal(3.0, 0.0, 0.0)
+            wait_driving(mon, t, 1.0)
+            for how in ("down", "delete"):
+                if how == "down":
+                    ip("link", "set", VCAN, "down")
+                    time.sleep(1.0)
+                    ip("link", "set", VCAN, "up")
+                else:
+                    ip("link", "del", VCAN)
+                    time.sleep(1.0)
+                    ip("link", "add", "dev", VCAN, "type", "vcan")
+                    ip("link", "set", VCAN, "up")
+                back = time.time()
+                status = mon.wait_state(STATE_FAULT, 60, since=back)
+                assert status["Faults"] & FAULT_BUS_ERROR, status
+                # receiving and publishing again: POSE follows the feedback after recovery
+                mon.wait(
+                    "feedback and POSE again", lambda back=back: len(mon.of(POSE_ID, back)) > 20, 60
+                )
+                # latched: still FAULT 1.5 s later, and never a stale (non-zero) command
+                time.sleep(1.5)
+                later = [decode(f) for f in mon.of(0x181, back)]
+                assert later and all(d["State"] == STATE_FAULT for d in later), later[-3:]
+                # (from `back`: until the link went down the drive went on, legitimately)
+                cmds = mon.of(CMD_ID, back)
+                assert cmds and all(is_zero_command(f.data) for f in cmds), (how, cmds[:3])
+                # CLEAR_FAULT, then a new goal drives again
+                here = decode(mon.of(POSE_ID, back)[-1])
+                cleared = time.time()
+                control(CLEAR_FAULT)
+                mon.wait(
+                    "IDLE after CLEAR_FAULT",
+                    lambda c=cleared: any(decode(f)["State"] == 0 for f in mon.of(0x181, c)),
+                    30,
+                )
+                t = time.time()
+                goal(round(here["X"] + 0.3, 3), round(here["Y"], 3), 0.0)
+                mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+                if how == "down":  # the next round cuts a drive again
+                    t = time.time()
+                    goal(round(here["X"] + 3.0, 3), round(here["Y"], 3), 0.0)
+                    wait_driving(mon, t, 1.0)
+        finally:
+            sim.stop()
+            assert daemon.stop() == 0, daemon.output()
+    out = daemon.output()
+    assert "lost" in out and "back: sending again" in out
+
+
+@pytest.fixture(scope="module")
+def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """10 s of cangen on a foreign ID beside 100 Hz feedback and a drive, all logged."""
+    require_vcan()  # a module fixture runs before the autouse check
+    tmp = tmp_path_factory.mktemp("flood")
+    cfg = vcan_config(tmp)
+    dump = Candump(tmp)
+    with Monitor() as mon:
+        daemon = Daemon(cfg, tmp)  # READY first, so it sees every feedback frame
+        sim = Sim(cfg, tmp)
+        try:
+            wait_feedback(mon)
+            # 0x101 sits next to our feedback ID 0x100: the kernel filter must be exact.
+            # One frame every 0.5 ms (~2,000 frames/s) is what the TCG guest carries
+            # beside the two Python processes.
+            flood = subprocess.Popen(
+                ["cangen", VCAN, "-I", "101", "-L", "8", "-D", "r", "-g", "0.5"]
+            )
+            started = time.time()
+            goal(1.5, -0.5, 1.0)
+            time.sleep(10.0)
+            flood.send_signal(signal.SIGINT)
+            flood.wait(30)
+            flooded_s = time.time() - started
+            mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=started)
+            time.sleep(0.3)
+        finally:
+            sent_rc = sim.stop()
+            time.sleep(0.3)  # the daemon reads the sim's last frames
+            daemon_rc = daemon.stop()
+            dump.stop(signal.SIGINT)
+    frames = dump.frames()
+    return {
+        "cfg": cfg,
+        "dump": dump,
+        "frames": frames,
+        "daemon": daemon,
+        "sim": sim,
+        "rcs": (sent_rc, daemon_rc),
+        "flooded_s": flooded_s,
+    }
+
+
+def test_flood_of_foreign_frames_loses_no_feedback(
+    flood_run: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert flood_run["rcs"] == (0, 0)
+    frames = flood_run["frames"]
+    flood = [f for f in frames if f[1] == 0x101]
+    t0, t1 = flood[0][0], flood[-1][0]
+    rate = len(frames) / (frames[-1][0] - frames[0][0])
+    with capsys.disabled():  # the figure the closing note quotes
+        print(
+            f"\nflood: {len(flood)} frames at {len(flood) / (t1 - t0):.0f}/s on 0x101; "
+            f"{len(frames)} frames on the bus in all, {rate:.0f}/s sustained"
+        )
+    assert len(flood) > 5_000
+    counts = flood_run["daemon"].summary()
+    assert counts["feedback"] == flood_run["sim"].sent()
+    res = replay(flood_run["cfg"], flood_run["dump"].path)
+    assert res["frames"]["feedback"] == counts["feedback"]
+    assert_pose_equal(last_pose(frames), res["final_pose"])
+
+
+def test_kernel_filters_keep_foreign_ids_out_of_the_process(flood_run: dict[str, Any]) -> None:
+    frames = flood_run["frames"]
+    ours = sum(1 for f in frames if f[1] in INPUT_IDS)
+    counts = flood_run["daemon"].summary()
+    # everything the daemon read was ours: the flood never reached the process
+    assert counts["received"] == ours
+    assert "unknown_id" not in counts
+    assert sum(1 for f in frames if f[1] == 0x101) > 5_000
+
+
+def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
+    """The daemon's hot path reads the raw socket itself; on real vcan0 sockets it gives
+    what python-can's bus.recv() gives, frame for frame (IDs, flags, data, timestamp)."""
+    import can
+
+    from candrive.bus import SocketReader
+
+    theirs_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
+    ours_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
+    try:
+        reader = SocketReader(ours_bus.socket)
+        sent = [
+            "100#0102030405060708",
+            "7FF#",
+            "123#R",
+            "1ABCDEF0#DEAD",
+            "12345678#R",
+            "321##1" + "11" * 12,
+        ]
+        for f in sent:
+            cansend(f)
+        for _ in sent:
+            theirs = theirs_bus.recv(timeout=10)
+            got = None
+            deadline = time.time() + 10
+            while got is None and time.time() < deadline:
+                got = reader.recv()
+            assert theirs is not None and got is not None
+            ours, ts = got
+            assert (ours.arbitration_id, ours.is_extended_id, ours.is_remote_frame) == (
+                theirs.arbitration_id,
+                theirs.is_extended_id,
+                theirs.is_remote_frame,
+            )
+            assert (ours.is_error_frame, ours.is_fd) == (theirs.is_error_frame, theirs.is_fd)
+            assert bytes(ours.data) == bytes(theirs.data)
+            assert ts is not None and round(ts * 1e6) == round(theirs.timestamp * 1e6)
+        assert reader.recv() is None
+    finally:
+        theirs_bus.shutdown()
+        ours_bus.shutdown()
