@@ -20,15 +20,14 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import select
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import uuid
 
@@ -152,36 +151,60 @@ def cpu_per_frame() -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------- through a socket
-def can_frames() -> list[bytes]:
-    """The same feedback frames as struct can_frame datagrams."""
-    out = []
-    for m in frames():
-        out.append(struct.pack("=IB3x", m.arbitration_id, 8) + bytes(m.data))
-    return out
+FEEDER = r"""
+import socket, struct, sys, time
+path, n = sys.argv[1], int(sys.argv[2])
+out, cl, cr = [], 2**31 - 100_000, 2**31 - 100_000
+for k in range(n):
+    cl += 40
+    cr += 43
+    out.append(struct.pack("=IB3xII", 0x100, 8, cl & 0xFFFFFFFF, cr & 0xFFFFFFFF))
+s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+s.connect(path)
+sys.stdin.readline()
+gap_ns = int(sys.argv[3])
+clock = time.perf_counter_ns
+for d in out:
+    s.send(d)
+    nxt = clock() + gap_ns  # at least gap_ns apart, also after a blocked send
+    while clock() < nxt:
+        pass
+"""
 
 
-def socket_pair() -> tuple[socket.socket, socket.socket]:
-    """A datagram pair standing in for a raw CAN socket (this kernel has no CAN):
-    the same datagrams and the same SO_TIMESTAMPNS ancillary data."""
-    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-    b.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    return a, b
+class Feeder:
+    """Another process writes the frames (as the kernel and the other nodes would) as
+    struct can_frame datagrams into a Unix datagram socket standing in for a raw CAN
+    socket (this kernel has no CAN): the same datagrams, the same SO_TIMESTAMPNS
+    ancillary data.  It blocks when the reader is behind, so frames queue as they do in
+    a socket's receive buffer; its CPU is not this process's.
 
+    It writes frames at least ``GAP_NS`` apart (faster than a 1 Mbit/s bus, ~18,000 frames/s,
+    can carry, and slower than the kernel's timestamps resolve), so every frame is a
+    distinct, plausible pose update for both.
+    """
 
-class Writer(threading.Thread):
-    """Feeds the datagrams (blocking when the receiver is behind); its own CPU time is
-    measured so that it can be taken out of the process's."""
+    def __init__(self, tmp: str, n: int, gap_ns: int) -> None:
+        path = os.path.join(tmp, f"can-{uuid.uuid4().hex[:8]}")
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        with contextlib.suppress(OSError):  # room to queue (SO_RCVBUFFORCE needs root)
+            self.sock.setsockopt(socket.SOL_SOCKET, 33, 64 << 20)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", FEEDER, path, str(n), str(gap_ns)],
+            stdin=subprocess.PIPE,
+            text=True,
+        )
 
-    def __init__(self, sock: socket.socket, data: list[bytes]) -> None:
-        super().__init__(daemon=True)
-        self.sock, self.data, self.cpu_s = sock, data, 0.0
+    def start(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write("go\n")
+        self.proc.stdin.flush()
 
-    def run(self) -> None:
-        t0 = time.thread_time()
-        send = self.sock.send
-        for d in self.data:
-            send(d)
-        self.cpu_s = time.thread_time() - t0
+    def close(self) -> None:
+        self.proc.wait(60)
+        self.sock.close()
 
 
 class SocketLikeBus(can.BusABC):
@@ -204,12 +227,12 @@ class SocketLikeBus(can.BusABC):
         return self.socket.fileno()
 
 
-def cpu_per_frame_socket() -> tuple[float, float]:
-    """Both read the same datagrams through a socket, as on socketcan."""
-    data = can_frames()
+def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float]:
+    """Both read the same ``n`` datagrams, at least ``gap_ns`` apart, through a socket."""
+    tmp = tempfile.mkdtemp(prefix="candrive-bench-")
     # baseline: Notifier thread → select + capture_message → cantools → Python odometry
-    a, b = socket_pair()
-    bus = SocketLikeBus(b)
+    feeder = Feeder(tmp, n, gap_ns)
+    bus = SocketLikeBus(feeder.sock)
     base = Baseline()
     seen = [0]
 
@@ -218,48 +241,45 @@ def cpu_per_frame_socket() -> tuple[float, float]:
             base.on_message_received(msg)
             seen[0] += 1
 
-    w = Writer(a, data)
+    time.sleep(0.5)  # the feeder has built its frames
     t0 = time.process_time()
     notifier = can.Notifier(bus, [Counting()], timeout=0.01)
-    w.start()
-    while seen[0] < N:
+    feeder.start()
+    while seen[0] < n:
         time.sleep(0.01)
+    tb = (time.process_time() - t0) / n * 1e6
     notifier.stop()
-    w.join()
-    tb = (time.process_time() - t0 - w.cpu_s) / N * 1e6
-    a.close()
-    b.close()
+    feeder.close()
 
     cfg = load_config(CFG_PATH)
     import candrive.daemon as dmod
 
     async def run() -> float:
-        a, b = socket_pair()
-        sb = SocketLikeBus(b)
+        feeder = Feeder(tmp, n, gap_ns)
+        sb = SocketLikeBus(feeder.sock)
         real_open, real_raw = dmod.open_bus, dmod.raw_can_socket
         dmod.open_bus = lambda *a, **k: sb  # type: ignore[assignment]
-        dmod.raw_can_socket = lambda bus: bus.socket  # the AF_CAN check, for the pair
+        dmod.raw_can_socket = lambda bus: bus.socket  # the AF_CAN check, for the stand-in
         try:
             d = Daemon(
                 cfg, interface="socketcan", channel="pair", notifier=SdNotify({}), restore=False
             )
-            w = Writer(a, data)
-            t0 = time.process_time()
             task = asyncio.create_task(d.run())
-            await asyncio.sleep(0)
-            w.start()
-            while d.frames_received < N:
+            await asyncio.sleep(0.5)
+            t0 = time.process_time()
+            feeder.start()
+            while d.frames_received < n:
                 await asyncio.sleep(0.01)
-            t = (time.process_time() - t0 - w.cpu_s) / N * 1e6
+            t = (time.process_time() - t0) / n * 1e6
             d.request_stop()
             await task
-            w.join()
-            assert d.core is not None and d.core.ingest.frames.counts["feedback"] == N
+            assert d.core is not None
+            fc = d.core.ingest.frames.as_dict()
+            assert fc["feedback"] == n, {k: v for k, v in fc.items() if v}
             return t
         finally:
             dmod.open_bus, dmod.raw_can_socket = real_open, real_raw
-            a.close()
-            b.close()
+            feeder.close()
 
     td = asyncio.run(run())
     return tb, td
@@ -352,13 +372,18 @@ def main() -> None:
         f"CPU per feedback frame ({N:,} pre-built frames; process CPU time, all threads, "
         "less the feeder's own):"
     )
-    tb, td = cpu_per_frame_socket()
     print("  through a socket (select/epoll + recvmsg + SO_TIMESTAMPNS, as on socketcan):")
-    print(f"    baseline python-can Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
-    print(
-        f"    candrive daemon (add_reader → SocketReader → shell → core):            {td:6.2f} µs"
-        f"  ({tb / td:.2f}× less CPU)"
-    )
+    for n, gap_us, what in (
+        (100_000, 50, "one frame per wake-up: a saturated 1 Mbit/s bus"),
+        (200_000, 2, "frames queue behind each other: drained in batches"),
+    ):
+        tb, td = cpu_per_frame_socket(n, gap_us * 1000)
+        print(f"   frames ≥ {gap_us} µs apart ({what}):")
+        print(f"    baseline Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
+        print(
+            f"    candrive daemon (add_reader → SocketReader → shell → core): {td:6.2f} µs"
+            f"  ({tb / td:.2f}× less CPU)"
+        )
     tb, td = cpu_per_frame()
     print("  from an in-memory bus (no file descriptor, no deepcopy):")
     print(f"    baseline python-can Notifier + cantools + Python odometry:           {tb:6.2f} µs")

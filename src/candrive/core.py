@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +42,7 @@ from candrive.odometry import Outcome
 log = logging.getLogger(__name__)
 
 WARNING_HOLD_S = 1.0
+BATCH_MIN = 32  # feedback frames read together that go through the odometry's batch path
 
 
 def diff_params(cfg: Config) -> DiffParams:
@@ -161,6 +163,43 @@ class DriveCore:
             for ev in events:
                 self._input(ev, now)
         return cls
+
+    def receive_many(self, items: Sequence[tuple[CanFrame, int]], now: float) -> None:
+        """Frames read together (one drain of the socket at ``now``), in order: the same
+        as :meth:`receive` for each, with runs of :data:`BATCH_MIN` or more feedback
+        frames through the odometry's vectorized batch path."""
+        classify = self.codec.classify
+        run_t: list[int] = []
+        run_p: list[Any] = []
+        for frame, t_us in items:
+            cls, payload = classify(frame)
+            if cls is FrameClass.FEEDBACK:
+                run_t.append(t_us)
+                run_p.append(payload)
+                continue
+            if run_t:
+                self._feedback_run(run_t, run_p, now)
+                run_t, run_p = [], []
+            self.receive(frame, t_us, now)  # classified again: such frames are rare
+        if run_t:
+            self._feedback_run(run_t, run_p, now)
+
+    def _feedback_run(self, t_us: list[int], payloads: list[Any], now: float) -> None:
+        if len(t_us) < BATCH_MIN:  # the batch path's set-up would cost more
+            ingest = self.ingest
+            for t, p in zip(t_us, payloads, strict=True):
+                cls, outcome = ingest.feed_feedback(t, p)
+                if cls is FrameClass.FEEDBACK:
+                    if outcome is Outcome.UPDATE or outcome is Outcome.PENDING:
+                        self._last_fb_now = now
+                elif cls is FrameClass.GLITCH:
+                    self._warn(Warn.GLITCH, now)
+            return
+        ok, glitches, _ = self.ingest.feed_feedback_run(t_us, payloads)
+        if ok:
+            self._last_fb_now = now
+        if glitches:
+            self._warn(Warn.GLITCH, now)
 
     def _input(self, ev: Any, now: float) -> None:
         ctl = self.ctl

@@ -51,7 +51,7 @@ from candrive.bus import (
 from candrive.codec import Codec
 from candrive.config import Config
 from candrive.core import DriveCore
-from candrive.frames import OutFrame
+from candrive.frames import OutFrame, RawFrame
 from candrive.kinematics import Pose
 from candrive.systemd import SdNotify, Throttle
 
@@ -272,20 +272,48 @@ class Daemon:
             self._handle(msg, time.monotonic())
 
     def _on_readable_raw(self, reader: SocketReader) -> None:
-        """The socketcan hot path: drain the raw socket without building can.Message."""
-        handle = self._handle_frame
+        """The socketcan hot path: drain the raw socket without building can.Message,
+        then hand what was read to the core in one go (frames queued behind each other
+        go through the odometry's batch path)."""
+        items: list[tuple[RawFrame, int]] = []
+        lost: OSError | None = None
+        recv = reader.recv
         monotonic = time.monotonic
         for _ in range(READ_BATCH):
             try:
-                got = reader.recv()
+                got = recv()
             except OSError as e:
-                self._bus_lost(e)
-                return
+                lost = e
+                break
             if got is None:
-                return
-            now = monotonic()
+                break
             frame, ts = got
-            handle(frame, round(ts * 1e6) if ts is not None else round(now * 1e6), now)
+            items.append((frame, round((ts if ts is not None else monotonic()) * 1e6)))
+        if items:
+            now = monotonic()
+            if len(items) == 1:
+                self._handle_frame(items[0][0], items[0][1], now)
+            else:
+                self._handle_many(items, now)
+        if lost is not None:
+            self._bus_lost(lost)
+
+    def _handle_many(self, items: list[tuple[RawFrame, int]], now: float) -> None:
+        """Frames read together: error frames feed bus health one by one, the rest go to
+        the core's :meth:`~candrive.core.DriveCore.receive_many`."""
+        core = self.core
+        assert core is not None
+        start = 0
+        for i, (frame, t_us) in enumerate(items):
+            if frame.is_error_frame:
+                if i > start:
+                    self.frames_received += i - start
+                    core.receive_many(items[start:i], now)
+                self._handle_frame(frame, t_us, now)
+                start = i + 1
+        if start < len(items):
+            self.frames_received += len(items) - start
+            core.receive_many(items[start:], now)
 
     def _reader_thread(
         self,

@@ -6,16 +6,22 @@ exactly alike.  Pure: the caller passes each frame's timestamp in integer micros
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from candrive.codec import Codec
 from candrive.config import DIFFERENTIAL, Config
 from candrive.frames import REJECTED, CanFrame, FrameClass
 from candrive.kinematics import Pose
 from candrive.odometry import (
+    OUT_GLITCH,
+    OUT_NONMONO,
     ArticulatedGeometry,
     ArticulatedOdometry,
+    BatchResult,
     DiffGeometry,
     DiffOdometry,
     Outcome,
@@ -65,6 +71,17 @@ class FrameCounts:
     def __getitem__(self, cls: FrameClass) -> int:
         return self.counts[cls]
 
+    def add_batch(self, res: BatchResult) -> tuple[int, int, int]:
+        """Count a batch of feedback frames by their outcomes; (ok, glitch, non_monotonic)."""
+        oc = res.frame_outcomes
+        ng = int(np.count_nonzero(oc == OUT_GLITCH))
+        nn = int(np.count_nonzero(oc == OUT_NONMONO))
+        ok = int(oc.shape[0]) - ng - nn
+        self.counts[FrameClass.GLITCH] += ng
+        self.counts[FrameClass.NON_MONOTONIC] += nn
+        self.counts[FrameClass.FEEDBACK] += ok
+        return ok, ng, nn
+
 
 class Ingest:
     """Classifies each frame, feeds feedback to the odometry and returns what happened.
@@ -85,20 +102,41 @@ class Ingest:
     def feed(self, frame: CanFrame, t_us: int) -> tuple[FrameClass, Any]:
         cls, payload = self.codec.classify(frame)
         if cls is FrameClass.FEEDBACK:
-            odo = self.odometry
-            if self._diff:
-                assert isinstance(odo, DiffOdometry)
-                if self._split:
-                    outcome = odo.feed_side(payload[0], t_us, payload[1])
-                else:
-                    outcome = odo.feed(t_us, payload[0], payload[1])
-            else:
-                assert isinstance(odo, ArticulatedOdometry)
-                outcome = odo.feed(t_us, payload[0], payload[1])
-            if outcome is Outcome.GLITCH:
-                cls = FrameClass.GLITCH
-            elif outcome is Outcome.NON_MONOTONIC:
-                cls = FrameClass.NON_MONOTONIC
-            payload = outcome
+            return self.feed_feedback(t_us, payload)
         self.frames.counts[cls] += 1
         return cls, payload
+
+    def feed_feedback(self, t_us: int, payload: Any) -> tuple[FrameClass, Outcome]:
+        """One decoded feedback frame (``classify``'s payload) into the odometry."""
+        odo = self.odometry
+        if self._diff:
+            assert isinstance(odo, DiffOdometry)
+            if self._split:
+                outcome = odo.feed_side(payload[0], t_us, payload[1])
+            else:
+                outcome = odo.feed(t_us, payload[0], payload[1])
+        else:
+            assert isinstance(odo, ArticulatedOdometry)
+            outcome = odo.feed(t_us, payload[0], payload[1])
+        cls = FrameClass.FEEDBACK
+        if outcome is Outcome.GLITCH:
+            cls = FrameClass.GLITCH
+        elif outcome is Outcome.NON_MONOTONIC:
+            cls = FrameClass.NON_MONOTONIC
+        self.frames.counts[cls] += 1
+        return cls, outcome
+
+    def feed_feedback_run(
+        self, t_us: Sequence[int], payloads: Sequence[tuple[Any, Any]]
+    ) -> tuple[int, int, int]:
+        """Decoded feedback frames (``classify``'s payloads, in order) through the
+        odometry's batch path, which gives what :meth:`feed` gives frame by frame.
+        Returns the counts (ok, glitch, non_monotonic)."""
+        a = [p[0] for p in payloads]
+        b = [p[1] for p in payloads]
+        odo = self.odometry
+        if isinstance(odo, DiffOdometry):
+            res = odo.feed_split_batch(a, t_us, b) if self._split else odo.feed_batch(t_us, a, b)
+        else:
+            res = odo.feed_batch(t_us, a, b)
+        return self.frames.add_batch(res)

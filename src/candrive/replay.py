@@ -39,7 +39,7 @@ from candrive.frames import Command, ControlInput, FrameClass, RawFrame, SetPose
 from candrive.ingest import Ingest
 from candrive.kinematics import Pose, wrap_angle
 from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
-from candrive.odometry import OUT_GLITCH, OUT_NONMONO, ArticulatedOdometry, DiffOdometry, Outcome
+from candrive.odometry import ArticulatedOdometry, DiffOdometry, Outcome
 from candrive.plotting import pyplot, save_xy
 
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
@@ -436,12 +436,7 @@ class Replayer:
                 else:
                     assert isinstance(odo, ArticulatedOdometry)
                     res = odo.feed_batch(t[seg], sp_full[seg], phi_full[seg])
-                oc = res.frame_outcomes
-                ng = int(np.count_nonzero(oc == OUT_GLITCH))
-                nn = int(np.count_nonzero(oc == OUT_NONMONO))
-                frames.add(FrameClass.GLITCH, ng)
-                frames.add(FrameClass.NON_MONOTONIC, nn)
-                frames.add(FrameClass.FEEDBACK, seg.shape[0] - ng - nn)
+                frames.add_batch(res)
                 self.sink.rows(res.t_us, res.x, res.y, res.theta)
                 prev = hi
             if k == ev_lines.shape[0]:
