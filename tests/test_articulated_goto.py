@@ -150,3 +150,29 @@ def test_unreachable_is_a_fault_not_a_chase() -> None:
         if ctl.state is State.FAULT:
             break
     assert ctl.state is State.FAULT and ctl.faults & Fault.UNREACHABLE
+
+
+@pytest.mark.timeout(300)
+def test_goals_arrive_with_the_joint_rate_correction_and_truth_follows() -> None:
+    """With ``robot.joint_rate_correction`` the odometry models the truth's b·φ̇ term, so
+    the follower must correct what the seed's odometry never sees (a joint unwinding at a
+    curvature step swings the front body): it still arrives, and on the truth too."""
+    cfg = dataclasses.replace(CFG, robot=dataclasses.replace(CFG.robot, joint_rate_correction=True))
+    h = Lockstep(cfg, PLANT)
+    h.run(0.3)
+    rng = random.Random(77)
+    c = cfg.control
+    worst = 0.0
+    for k in range(12):
+        p0 = h.core.pose
+        dist = rng.uniform(10.0, 60.0)
+        b = rng.uniform(-math.pi, math.pi)
+        goal = (p0.x + dist * math.cos(b), p0.y + dist * math.sin(b), rng.uniform(-3, 3))
+        assert h.drive_to(*goal, timeout_s=400.0), (k, goal, h.core.state, h.core.faults)
+        p = h.core.pose
+        assert math.hypot(p.x - goal[0], p.y - goal[1]) <= c.position_tolerance_m
+        assert abs(angle_diff(p.theta, goal[2])) <= c.heading_tolerance_rad
+        assert h.core.ctl.replans == 0
+        worst = max(worst, h.true_error(goal[0], goal[1]))
+    # ~400 m of driving: the seed's odometry ends metres from the truth here
+    assert worst < 0.3, worst

@@ -114,11 +114,6 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
         if k == 0:
             w("  ".join("-" * x for x in widths) + "\n")
     notes = list(codec.notes)
-    if kind == "articulated" and cfg.robot.joint_rate_correction:
-        notes.append(
-            "warning: robot.joint_rate_correction is on; the path follower is tuned "
-            "on the seed's odometry and may not settle on goals with it (README)"
-        )
     for note in notes:
         w(f"\nnote: {note}")
     if notes:

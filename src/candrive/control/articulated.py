@@ -63,8 +63,8 @@ class ArtParams:
     phase_timeout_s: float = 60.0
     # tuning (not in the config contract)
     radius_margin: float = 0.3  # planning radius = r_min × (1 + margin)
-    k_lateral: float = 0.25  # 1/m² (ω_n = 0.5 /m in arc length)
-    k_heading: float = 1.0  # 1/m (critically damped with k_lateral)
+    k_lateral: float = 1.0  # 1/m² (ω_n = 1 /m in arc length)
+    k_heading: float = 2.0  # 1/m (critically damped with k_lateral)
     preview_s: float = 0.5  # look ahead on the path's curvature by v × this
     lag_slowdown_rad: float = 0.25  # full speed only while the joint lags less than this
     min_speed_fraction: float = 0.3
@@ -74,7 +74,7 @@ class ArtParams:
     max_replans: int = 3
     sample_step_m: float = 0.05
     steer_speed_mps: float = 0.2  # below this the joint rate is scaled down with speed
-    approach_m: float = 3.0  # the path ends with a straight this long
+    approach_m: float = 6.0  # the path ends with a straight this long
 
     @property
     def planning_radius_m(self) -> float:
@@ -82,6 +82,9 @@ class ArtParams:
             self.front_length_m, self.rear_length_m, self.max_joint_angle_rad
         )
         return r_min * (1.0 + self.radius_margin)
+
+
+APPROACH_DETOUR = 1.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,17 +113,28 @@ class FollowPath(Supervisor):
     # ------------------------------------------------------------------ planning
     def _plan(self, pose: Pose) -> None:
         """Dubins to a point ``approach_m`` before the goal, then straight onto it: the
-        joint is straight and the errors settled when the machine stops on the goal."""
+        joint is straight and the errors settled when the machine stops on the goal.
+
+        The joint unwinding at the last curvature step swings the front body (the b·φ̇
+        term), an error the follower needs a few metres to take out.  When the full
+        approach would make the path more than ``APPROACH_DETOUR`` × the direct one (a
+        near goal needing a loop), half of it is used.
+        """
         assert self.goal is not None
         g = self.goal
-        a = self.p.approach_m
-        pre = Pose(g.x - a * math.cos(g.theta), g.y - a * math.sin(g.theta), g.theta)
-        direct = shortest(pose, Pose(g.x, g.y, g.theta), self.p.planning_radius_m)
-        via = shortest(pose, pre, self.p.planning_radius_m)
-        if direct.word[-1] == "S" and direct.lengths_m[-1] >= a:
-            self.path = direct  # it ends straight already
-        else:
+        r = self.p.planning_radius_m
+        direct = shortest(pose, Pose(g.x, g.y, g.theta), r)
+        full = self.p.approach_m
+        for a in (full, full / 2):
+            if direct.word[-1] == "S" and direct.lengths_m[-1] >= a:
+                self.path = direct  # it ends straight already
+                break
+            pre = Pose(g.x - a * math.cos(g.theta), g.y - a * math.sin(g.theta), g.theta)
+            via = shortest(pose, pre, r)
             self.path = DubinsPath(via.start, via.radius_m, via.word + "S", (*via.lengths_m, a))
+            if self.path.length_m <= APPROACH_DETOUR * direct.length_m:
+                break
+        assert self.path is not None
         self._pts = self.path.sample(self.p.sample_step_m)
         self._idx = 0
 
