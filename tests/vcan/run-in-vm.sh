@@ -17,7 +17,9 @@
 #
 # Environment:
 #   CANDRIVE_VM_CACHE    cache folder (default ${XDG_CACHE_HOME:-~/.cache}/candrive-vm)
-#   CANDRIVE_VM_ACCEL    kvm | tcg (default: kvm only when kvm_intel or kvm_amd is loaded)
+#   CANDRIVE_VM_ACCEL    kvm | tcg (default: kvm only when kvm_intel or kvm_amd is loaded
+#                        and a 20 s probe boot succeeds, else tcg)
+#   CANDRIVE_VM_TRY_KVM  set: probe KVM even without kvm_intel/kvm_amd (tests the fallback)
 #   CANDRIVE_VM_CPUS     guest vCPUs (default 2: the daemon and the plant run side by side)
 #   CANDRIVE_VM_MEM      guest memory (default 2G)
 #   CANDRIVE_VM_TIMEOUT  seconds before the VM is killed (default 1800)
@@ -151,15 +153,19 @@ fi
 accel="${CANDRIVE_VM_ACCEL:-}"
 if [[ -z $accel ]]; then
     accel=tcg
-    if [[ -w /dev/kvm ]] && [[ -d /sys/module/kvm_intel || -d /sys/module/kvm_amd ]]; then
+    if [[ -w /dev/kvm ]] && [[ -d /sys/module/kvm_intel || -d /sys/module/kvm_amd ||
+        -n ${CANDRIVE_VM_TRY_KVM:-} ]]; then
         accel=kvm
     fi
 fi
-case $accel in
-kvm) accel_args=(-accel kvm -cpu host) ;;
-tcg) accel_args=(-accel tcg,thread=multi -cpu "${CANDRIVE_VM_CPU:-max}") ;;
-*) die "CANDRIVE_VM_ACCEL must be kvm or tcg, not $accel" ;;
-esac
+accel_for() {
+    case $1 in
+    kvm) accel_args=(-accel kvm -cpu host) ;;
+    tcg) accel_args=(-accel tcg,thread=multi -cpu "${CANDRIVE_VM_CPU:-max}") ;;
+    *) die "CANDRIVE_VM_ACCEL must be kvm or tcg, not $1" ;;
+    esac
+}
+accel_for "$accel"
 
 ctl=$(mktemp -d)
 trap 'rm -rf "$ctl"' EXIT
@@ -178,28 +184,47 @@ trap 'rm -rf "$ctl"' EXIT
     echo
 } >"$ctl/cmd"
 
-console=ttyS0
+boot() { # boot() TIMEOUT_S: run the guest once with $ctl/cmd; sets qrc
+    local limit=$1
+    rm -f "$ctl/status" "$ctl/error"
+    set +e
+    timeout --foreground -k 10 "$limit" \
+        "$qemu" -M pc "${accel_args[@]}" \
+        -smp "${CANDRIVE_VM_CPUS:-2}" -m "${CANDRIVE_VM_MEM:-2G}" \
+        -nodefaults -no-user-config -display none -no-reboot \
+        -bios /usr/share/qemu/qboot.rom \
+        -kernel "$kdir/vmlinux" -initrd "$initramfs" \
+        -append "console=ttyS0 quiet loglevel=1 panic=-1 rdinit=/init candrive.repo=$repo" \
+        -chardev stdio,id=con,signal=on -serial chardev:con \
+        -nic none \
+        -device isa-debug-exit,iobase=0xf4,iosize=0x04 \
+        -fsdev local,id=hostroot,path=/,security_model=none,readonly=on,multidevs=remap \
+        -device virtio-9p-pci,fsdev=hostroot,mount_tag=hostroot \
+        -fsdev local,id=repo,path="$repo",security_model=none,multidevs=remap \
+        -device virtio-9p-pci,fsdev=repo,mount_tag=repo \
+        -fsdev local,id=ctl,path="$ctl",security_model=none \
+        -device virtio-9p-pci,fsdev=ctl,mount_tag=ctl \
+        </dev/null
+    qrc=$?
+    set -e
+}
+
+# KVM chosen by itself: prove it boots (some hosts have a /dev/kvm that hangs a stock
+# kernel) with a short probe, else fall back to TCG.
+if [[ $accel == kvm && -z ${CANDRIVE_VM_ACCEL:-} ]]; then
+    mv "$ctl/cmd" "$ctl/cmd.real"
+    echo "exit 0" >"$ctl/cmd"
+    boot 20 >/dev/null 2>&1
+    if [[ $qrc != 1 || ! -s $ctl/status ]]; then
+        say "KVM did not boot the guest (QEMU exit $qrc); using TCG"
+        accel=tcg
+        accel_for tcg
+    fi
+    mv "$ctl/cmd.real" "$ctl/cmd"
+fi
+
 start=$(date +%s.%N)
-set +e
-timeout --foreground -k 10 "${CANDRIVE_VM_TIMEOUT:-1800}" \
-    "$qemu" -M pc "${accel_args[@]}" \
-    -smp "${CANDRIVE_VM_CPUS:-2}" -m "${CANDRIVE_VM_MEM:-2G}" \
-    -nodefaults -no-user-config -display none -no-reboot \
-    -bios /usr/share/qemu/qboot.rom \
-    -kernel "$kdir/vmlinux" -initrd "$initramfs" \
-    -append "console=$console quiet loglevel=1 panic=-1 rdinit=/init candrive.repo=$repo" \
-    -chardev stdio,id=con,signal=on -serial chardev:con \
-    -nic none \
-    -device isa-debug-exit,iobase=0xf4,iosize=0x04 \
-    -fsdev local,id=hostroot,path=/,security_model=none,readonly=on,multidevs=remap \
-    -device virtio-9p-pci,fsdev=hostroot,mount_tag=hostroot \
-    -fsdev local,id=repo,path="$repo",security_model=none,multidevs=remap \
-    -device virtio-9p-pci,fsdev=repo,mount_tag=repo \
-    -fsdev local,id=ctl,path="$ctl",security_model=none \
-    -device virtio-9p-pci,fsdev=ctl,mount_tag=ctl \
-    </dev/null
-qrc=$?
-set -e
+boot "${CANDRIVE_VM_TIMEOUT:-1800}"
 elapsed=$(python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$start" "$(date +%s.%N)")
 
 # isa-debug-exit makes QEMU exit with (value << 1) | 1; the guest writes 0, so 1.
