@@ -24,9 +24,6 @@ mount -t tmpfs -o mode=755 rw /rw
 mkdir -p /rw/upper /rw/work
 mount -t overlay -o lowerdir=/lower,upperdir=/rw/upper,workdir=/rw/work overlay /newroot ||
     fail "cannot mount the overlay"
-mkdir -p "/newroot$repo"
-mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,cache=loose repo "/newroot$repo" ||
-    fail "cannot mount the repository"
 mount -t proc proc /newroot/proc
 mount -t sysfs sys /newroot/sys
 mount -t devtmpfs dev /newroot/dev
@@ -35,6 +32,10 @@ mount -t devpts devpts /newroot/dev/pts
 mount -t tmpfs tmpfs /newroot/dev/shm
 mount -t tmpfs -o mode=1777 tmpfs /newroot/tmp
 mount -t tmpfs -o mode=755 tmpfs /newroot/run
+# last, so that a repository under /tmp or /run is not hidden by those tmpfs mounts
+mkdir -p "/newroot$repo"
+mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,cache=loose repo "/newroot$repo" ||
+    fail "cannot mount the repository"
 
 ip link set lo up
 ip link add dev vcan0 type vcan || fail "cannot create vcan0"
