@@ -27,6 +27,7 @@ from tests.vcan.tools import (
     START_TIMEOUT_S,
     STATE_ARRIVED,
     STATE_FAULT,
+    STATUS_ID,
     VCAN,
     Candump,
     Daemon,
@@ -89,10 +90,17 @@ def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: 
             assert daemon.stop() == 0, daemon.output()
             dump.stop(signal.SIGINT)
     frames = dump.frames()
+    # the POSE frames show arrival: the last POSE before the first ARRIVED status lies
+    # within the tolerances (and the signal's resolution) ...
+    at = next(i for i, f in enumerate(frames) if f[1] == STATUS_ID and decode(f)["State"] == 4)
+    arrived = last_pose(frames[:at])
+    assert math.hypot(arrived["X"] - 1.0, arrived["Y"] - 0.5) <= 0.01 + 0.0015
+    assert abs(arrived["Theta"]) <= 0.01 + 0.0001
+    # ... and the robot stays there (it settles by a few mm, mrad after the stop command:
+    # the command latency and the wheels' deceleration)
     pose = last_pose(frames)
-    # the POSE frames show arrival, within the tolerance and the signal's resolution
-    assert math.hypot(pose["X"] - 1.0, pose["Y"] - 0.5) <= 0.01 + 0.0015
-    assert abs(pose["Theta"]) <= 0.01 + 0.0001
+    assert math.hypot(pose["X"] - 1.0, pose["Y"] - 0.5) <= 0.02
+    assert abs(pose["Theta"]) <= 0.02
     # candrive replay of the candump log reproduces the daemon's final POSE
     res = replay(cfg, dump.path)
     assert_pose_equal(pose, res["final_pose"])
