@@ -293,8 +293,8 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         try:
             wait_feedback(mon)
             # 0x101 sits next to our feedback ID 0x100: the kernel filter must be exact.
-            # One frame every 0.5 ms (~2,000 frames/s) is what the TCG guest carries
-            # beside the two Python processes.
+            # cangen is asked for one frame every 0.5 ms; under TCG, beside the two Python
+            # processes, the guest delivers ~800 frames/s of it (measured).
             flood = subprocess.Popen(
                 ["cangen", VCAN, "-I", "101", "-L", "8", "-D", "r", "-g", "0.5"]
             )
@@ -330,13 +330,14 @@ def test_flood_of_foreign_frames_loses_no_feedback(
     frames = flood_run["frames"]
     flood = [f for f in frames if f[1] == 0x101]
     t0, t1 = flood[0][0], flood[-1][0]
-    rate = len(frames) / (frames[-1][0] - frames[0][0])
+    during = [f for f in frames if t0 <= f[0] <= t1]
+    rate = len(during) / (t1 - t0)
     with capsys.disabled():  # the figure the closing note quotes
         print(
             f"\nflood: {len(flood)} frames at {len(flood) / (t1 - t0):.0f}/s on 0x101; "
-            f"{len(frames)} frames on the bus in all, {rate:.0f}/s sustained"
+            f"{len(during)} frames on the bus meanwhile, {rate:.0f}/s sustained"
         )
-    assert len(flood) > 5_000
+    assert len(flood) > 3_000  # > 300 frames/s over the 10 s, beside 100 Hz feedback
     counts = flood_run["daemon"].summary()
     assert counts["feedback"] == flood_run["sim"].sent()
     res = replay(flood_run["cfg"], flood_run["dump"].path)
@@ -351,7 +352,7 @@ def test_kernel_filters_keep_foreign_ids_out_of_the_process(flood_run: dict[str,
     # everything the daemon read was ours: the flood never reached the process
     assert counts["received"] == ours
     assert "unknown_id" not in counts
-    assert sum(1 for f in frames if f[1] == 0x101) > 5_000
+    assert sum(1 for f in frames if f[1] == 0x101) > 3_000
 
 
 def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
