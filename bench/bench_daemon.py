@@ -179,9 +179,8 @@ class Feeder:
     ancillary data.  It blocks when the reader is behind, so frames queue as they do in
     a socket's receive buffer; its CPU is not this process's.
 
-    It writes frames at least ``GAP_NS`` apart (faster than a 1 Mbit/s bus, ~18,000 frames/s,
-    can carry, and slower than the kernel's timestamps resolve), so every frame is a
-    distinct, plausible pose update for both.
+    It writes frames at least ``gap_ns`` apart, also after a blocked send, so kernel
+    timestamps never repeat and every frame is a distinct, plausible pose update.
     """
 
     def __init__(self, tmp: str, n: int, gap_ns: int) -> None:
@@ -249,6 +248,7 @@ def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float]:
         time.sleep(0.01)
     tb = (time.process_time() - t0) / n * 1e6
     notifier.stop()
+    bus.shutdown()
     feeder.close()
 
     cfg = load_config(CFG_PATH)
@@ -369,12 +369,12 @@ def startup() -> tuple[float, float]:
 
 def main() -> None:
     print(
-        f"CPU per feedback frame ({N:,} pre-built frames; process CPU time, all threads, "
-        "less the feeder's own):"
+        "CPU per feedback frame (pre-built frames; this process's CPU time, all threads; "
+        "a feeder process writes the socket):"
     )
     print("  through a socket (select/epoll + recvmsg + SO_TIMESTAMPNS, as on socketcan):")
     for n, gap_us, what in (
-        (100_000, 50, "one frame per wake-up: a saturated 1 Mbit/s bus"),
+        (100_000, 50, "one frame per wake-up; a full 1 Mbit/s bus is ≥ 130 µs"),
         (200_000, 2, "frames queue behind each other: drained in batches"),
     ):
         tb, td = cpu_per_frame_socket(n, gap_us * 1000)
@@ -382,14 +382,14 @@ def main() -> None:
         print(f"    baseline Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
         print(
             f"    candrive daemon (add_reader → SocketReader → shell → core): {td:6.2f} µs"
-            f"  ({tb / td:.2f}× less CPU)"
+            f"  (baseline/daemon {tb / td:.2f})"
         )
     tb, td = cpu_per_frame()
     print("  from an in-memory bus (no file descriptor, no deepcopy):")
     print(f"    baseline python-can Notifier + cantools + Python odometry:           {tb:6.2f} µs")
     print(
         f"    candrive daemon (reader thread → loop → shell → core):                {td:6.2f} µs"
-        f"  ({tb / td:.2f}× less CPU)"
+        f"  (baseline/daemon {tb / td:.2f})"
     )
     p50, p99, n = tick_jitter()
     print(
