@@ -466,3 +466,55 @@ def test_send_failures_become_a_bus_error(tmp_path: Path) -> None:
             assert await wait_for(lambda: daemon.core.state is State.IDLE, 2)
 
     arun(body())
+
+
+def test_frames_queued_at_stop_go_into_the_persisted_pose(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM while frames wait in the socket: they are read (after the zero commands)
+    before the pose is persisted.  A Unix datagram pair stands in for the raw CAN socket
+    (this kernel has none; the vcan tier runs the real one)."""
+    import struct
+
+    import can
+
+    import candrive.daemon as dmod
+
+    class PairBus(can.BusABC):
+        def __init__(self, sock: socket.socket) -> None:
+            super().__init__(channel="pair")
+            self.socket = sock
+
+        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+            return None, False
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    a.setblocking(False)
+    b.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
+    bus = PairBus(b)
+    monkeypatch.setattr(dmod, "open_bus", lambda *a, **k: bus)
+    monkeypatch.setattr(dmod, "raw_can_socket", lambda bus: bus.socket)
+    cfg = daemon_config(tmp_path)
+
+    async def body() -> dmod.Daemon:
+        d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
+        task = asyncio.create_task(d.run())
+        await asyncio.sleep(0.2)
+        asyncio.get_running_loop().remove_reader(b.fileno())  # the loop is "busy"
+        for k in range(8):  # a Unix datagram queue holds ~10
+            a.send(struct.pack("=IB3xii", 0x100, 8, 100 * k, 110 * k))
+            time.sleep(0.001)  # distinct kernel timestamps
+        d.request_stop()
+        await task
+        return d
+
+    d = arun(body())
+    a.close()
+    b.close()
+    assert d.core is not None and d.core.ingest.frames["feedback"] == 8
+    saved = json.loads(cfg.state.file.read_text())
+    assert saved["counts"] == [700, 770]
+    assert saved["x"] == pytest.approx(0.0735, abs=1e-3)  # (700 + 770) / 2 counts

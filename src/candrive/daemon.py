@@ -16,9 +16,9 @@ the sans-IO :class:`~candrive.core.DriveCore`:
 * ``signals`` waits for SIGTERM or SIGINT.
 
 Every way out — a signal, a crash of any task — passes through the ``finally`` of
-:meth:`Daemon.run`, which sends the zero command three times one period apart, tells
-systemd STOPPING=1 and persists the pose.  ``ExecStopPost=candrive zero`` covers the rest
-(SIGKILL, the watchdog).
+:meth:`Daemon.run`, which sends the zero command three times one period apart, reads the
+frames already queued, tells systemd STOPPING=1 and persists the pose.
+``ExecStopPost=candrive zero`` covers the rest (SIGKILL, the watchdog).
 """
 
 from __future__ import annotations
@@ -163,6 +163,7 @@ class Daemon:
                 self._send_now(core.zero_command())
                 if k < 2:
                     await asyncio.sleep(self.period_s)
+        self._drain_pending()
         self.notify.notify("STOPPING=1", f"STATUS=stopping; {self.status()}")
         if core is not None:
             log.info("stopped: %s", self.summary())
@@ -171,6 +172,30 @@ class Daemon:
             except OSError as e:
                 log.error("cannot persist the pose to %s: %s", self.cfg.state.file, e)
         self._close()
+
+    def _drain_pending(self) -> None:
+        """On stop, after the zero commands: the frames the kernel has already delivered
+        go into the pose (and the counters) before the pose is persisted."""
+        bus = self.bus
+        if bus is None or self.core is None:
+            return
+        raw = raw_can_socket(bus)
+        try:
+            if raw is not None:
+                reader = SocketReader(raw)
+                for _ in range(8):  # at most 8 × READ_BATCH frames
+                    before = self.frames_received
+                    self._on_readable_raw(reader)
+                    if self.frames_received - before < READ_BATCH:
+                        break
+            else:
+                for _ in range(RX_INBOX):
+                    msg = bus.recv(timeout=0)
+                    if msg is None:
+                        break
+                    self._handle(msg, time.monotonic())
+        except (can.CanError, OSError, ValueError) as e:
+            log.warning("pending frames not read at stop: %s", e)
 
     def _send_now(self, frames: list[OutFrame]) -> None:
         if self.bus is None:

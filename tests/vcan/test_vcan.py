@@ -87,6 +87,7 @@ def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: 
             time.sleep(0.5)
         finally:
             assert sim.stop() == 0, sim.output()
+            time.sleep(0.5)
             assert daemon.stop() == 0, daemon.output()
             dump.stop(signal.SIGINT)
     frames = dump.frames()
@@ -308,7 +309,7 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             time.sleep(0.3)
         finally:
             sent_rc = sim.stop()
-            time.sleep(0.3)  # the daemon reads the sim's last frames
+            time.sleep(0.5)  # (the daemon also reads what is queued when it stops)
             daemon_rc = daemon.stop()
             dump.stop(signal.SIGINT)
     frames = dump.frames()
@@ -339,7 +340,7 @@ def test_flood_of_foreign_frames_loses_no_feedback(
         )
     assert len(flood) > 3_000  # > 300 frames/s over the 10 s, beside 100 Hz feedback
     counts = flood_run["daemon"].summary()
-    assert counts["feedback"] == flood_run["sim"].sent()
+    assert counts["feedback"] == flood_run["sim"].sent(), counts
     res = replay(flood_run["cfg"], flood_run["dump"].path)
     assert res["frames"]["feedback"] == counts["feedback"]
     assert_pose_equal(last_pose(frames), res["final_pose"])
