@@ -20,6 +20,8 @@ from tests.conftest import ROOT
 CONFIGS = {
     "differential": load_config(ROOT / "config" / "diffdrive.yaml"),
     "articulated": load_config(ROOT / "config" / "articulated.yaml"),
+    # one message per wheel, 24-bit unsigned counters: the pairing rule's batch path
+    "split": load_config(ROOT / "tests" / "data" / "exotic.yaml"),
 }
 
 
@@ -31,17 +33,19 @@ def stream(kind: str, seed: int, n: int) -> list[tuple[RawFrame, int]]:
     rng = random.Random(seed)
     out: list[tuple[RawFrame, int]] = []
     t = 1_000_000
-    cl = cr = 2**31 - 5_000 if kind == "differential" else 0
+    diff = kind != "articulated"
+    mask = (1 << codec.counter_bits) - 1 if diff else 0
+    cl = cr = mask - 5_000 if diff else 0
     for _ in range(n):
         t += rng.choice((10_000, 10_000, 10_000, 9_000, 0, -20_000, 300_000))
         r = rng.random()
         if r < 0.8:
-            if kind == "differential":
+            if diff:
                 cl += rng.randint(-60, 90)
                 cr += rng.randint(-60, 90)
                 if rng.random() < 0.03:
                     cl += 100_000  # a glitch or, if it persists, a reset
-                frames = codec.encode_counts(cl & 0xFFFFFFFF, cr & 0xFFFFFFFF)
+                frames = codec.encode_counts(cl & mask, cr & mask)
             else:
                 frames = codec.encode_machine_state(rng.uniform(-2, 2), rng.uniform(-0.7, 0.7))
         elif r < 0.85:

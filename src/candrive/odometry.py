@@ -474,11 +474,16 @@ class DiffOdometry:
         self.stats.gaps += int(np.count_nonzero(gaps))
         self.stats.updates += m
         self._last_update_t = int(t_us[-1])
-        # velocity window: replay the tail of the batch into the estimator
+        # velocity window: replay the tail of the batch into the estimator, from the last
+        # gap on (the per-frame path clears it there) and from the newest update at least
+        # a window older than the last (what the per-frame path keeps); pushing earlier
+        # ones too is harmless, the estimator drops them as it would have
         ve = self.velocity_estimator
-        if np.any(gaps):
+        tail = max(0, int(np.searchsorted(t_us, t_us[-1] - ve.window_us, side="right")) - 2)
+        gap_at = np.flatnonzero(gaps)
+        if gap_at.shape[0]:
             ve.clear()
-        tail = max(0, m - 64)
+            tail = max(tail, int(gap_at[-1]) + (0 if prev is not None else 1))
         n0_l = self._n_l - int(n_l.sum())
         n0_r = self._n_r - int(n_r.sum())
         cl = np.cumsum(n_l[tail:]) + (n0_l + int(n_l[:tail].sum()))
