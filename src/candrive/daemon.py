@@ -455,14 +455,17 @@ class Daemon:
                 elif now - self._send_fail_since > PERSISTENT_SEND_FAILURE_S:
                     core.bus_error(now, True)
                 continue
-            if self._send_fail_since is not None or self._recovering:
-                # a frame went out: the bus works again (the fault stays latched)
+            if (self._send_fail_since is not None or self._recovering) and (
+                self.bus_health == "open"
+            ):
+                # a frame went out on a bus that is open again: the cause is gone (the
+                # fault stays latched until CLEAR_FAULT).  While a loss is still being
+                # handled (health "lost"), a success does not count: the next one will.
                 if self._recovering:
                     log.info("bus %s/%s back: sending again", self.interface, self.channel)
                 self._send_fail_since = None
                 self._recovering = False
-                if self.bus_health == "open":
-                    core.bus_error(now, False)
+                core.bus_error(now, False)
 
     async def _persist_task(self) -> None:
         loop = asyncio.get_running_loop()

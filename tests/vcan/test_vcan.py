@@ -249,7 +249,11 @@ def test_link_down_up_and_delete_recreate_during_a_drive(tmp_path: Path) -> None
                 assert status["Faults"] & FAULT_BUS_ERROR, status
                 # receiving and publishing again: POSE follows the feedback after recovery
                 mon.wait(
-                    "feedback and POSE again", lambda back=back: len(mon.of(POSE_ID, back)) > 20, 60
+                    "feedback and POSE again",
+                    lambda back=back: (
+                        len(mon.of(POSE_ID, back)) > 20 and len(mon.of(FEEDBACK_ID, back)) > 20
+                    ),
+                    60,
                 )
                 # latched: still FAULT 1.5 s later, and never a stale (non-zero) command
                 time.sleep(1.5)
@@ -262,11 +266,17 @@ def test_link_down_up_and_delete_recreate_during_a_drive(tmp_path: Path) -> None
                 here = decode(mon.of(POSE_ID, back)[-1])
                 cleared = time.time()
                 control(CLEAR_FAULT)
-                mon.wait(
-                    "IDLE after CLEAR_FAULT",
-                    lambda c=cleared: any(decode(f)["State"] == 0 for f in mon.of(0x181, c)),
-                    30,
-                )
+                try:
+                    mon.wait(
+                        "IDLE after CLEAR_FAULT",
+                        lambda c=cleared: any(decode(f)["State"] == 0 for f in mon.of(0x181, c)),
+                        30,
+                    )
+                except AssertionError as e:
+                    raise AssertionError(
+                        f"{e} ({how}); status {mon.status()}\n--- daemon:\n{daemon.output()}"
+                        f"\n--- sim:\n{sim.output()}"
+                    ) from None
                 t = time.time()
                 goal(round(here["X"] + 0.3, 3), round(here["Y"], 3), 0.0)
                 mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
