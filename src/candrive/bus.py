@@ -16,7 +16,14 @@ from typing import Any
 
 import can
 
-from candrive.frames import OutFrame, RawFrame
+from candrive.frames import (
+    CAN_EFF_FLAG,
+    CAN_EFF_MASK,
+    CAN_ERR_FLAG,
+    CAN_RTR_FLAG,
+    OutFrame,
+    RawFrame,
+)
 
 log = logging.getLogger(__name__)
 
@@ -120,9 +127,6 @@ def os_errno(exc: BaseException) -> int | None:
 
 
 # ---------------------------------------------------------------- the socketcan hot path
-CAN_EFF_FLAG = 0x80000000
-CAN_RTR_FLAG = 0x40000000
-CAN_ERR_FLAG = 0x20000000
 CANFD_MTU = 72
 _HEAD = struct.Struct("=IB")  # struct can_frame: can_id, len (then pad, res0, len8_dlc)
 _TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS: tv_sec, tv_nsec
@@ -173,7 +177,7 @@ def parse_can_frame(cf: bytes, anc: list[tuple[int, int, bytes]]) -> tuple[RawFr
     if n > 8 and n not in _FD_LENGTHS:  # as python-can: up to the next CAN FD length
         n = min((k for k in _FD_LENGTHS if k >= n), default=64)
     frame = RawFrame(
-        can_id & (0x1FFFFFFF if eff else 0x7FF),
+        can_id & (CAN_EFF_MASK if eff else 0x7FF),
         b"" if rtr else cf[8 : 8 + n],  # a remote frame carries no data
         eff,
         rtr,

@@ -33,7 +33,6 @@ for _i, _c in enumerate(b"0123456789"):
 _ODD_WS = np.zeros(256, bool)
 _ODD_WS[[9, 11, 12, 13, 28, 29, 30, 31]] = True
 
-CAN_ERR_FLAG = 0x20000000
 NL, SP, HASH, LPAR, RPAR, DOT, CR = (ord(c) for c in "\n #().\r")
 
 

@@ -6,6 +6,12 @@ from __future__ import annotations
 from enum import IntEnum, StrEnum
 from typing import NamedTuple, Protocol
 
+# Linux CAN ID flags (linux/can.h), as raw sockets and candump logs carry them
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+
 
 class FrameClass(StrEnum):
     """Every received frame ends up in exactly one class (INTERFACES.md, in this order)."""

@@ -25,9 +25,8 @@ from typing import IO, Any
 import can
 
 from candrive.errors import DataError, InputMissingError
+from candrive.frames import CAN_EFF_MASK, CAN_ERR_FLAG
 
-CAN_ERR_FLAG = 0x20000000
-CAN_EFF_MASK = 0x1FFFFFFF
 TEXT_FORMATS = (".log", ".asc", ".csv", ".trc")
 BINARY_FORMATS = (".blf", ".mf4")
 _HEX = frozenset("0123456789abcdefABCDEF")

@@ -34,8 +34,8 @@ import numpy.typing as npt
 from candrive.codec import Codec
 from candrive.config import DIFFERENTIAL, Config, load_config
 from candrive.errors import CandriveError, DataError
-from candrive.fastlog import CAN_ERR_FLAG, parse_chunk
-from candrive.frames import Command, ControlInput, FrameClass, RawFrame, SetPoseInput
+from candrive.fastlog import parse_chunk
+from candrive.frames import CAN_ERR_FLAG, Command, ControlInput, FrameClass, RawFrame, SetPoseInput
 from candrive.ingest import Ingest
 from candrive.kinematics import Pose, wrap_angle
 from candrive.logs import check_exists, iter_messages, log_format, parse_candump_line
