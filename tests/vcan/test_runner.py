@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT
+from tests.vcan.tools import skip_unless
 
 RUNNER = ROOT / "tests" / "vcan" / "run-in-vm.sh"
 VM_FAILED = 86
@@ -35,12 +36,7 @@ def _prepared() -> str | None:
 
 @pytest.fixture(autouse=True)
 def _need_vm() -> None:
-    why = _prepared()
-    if why is None:
-        return
-    if os.environ.get("CANDRIVE_REQUIRE_VM"):
-        pytest.fail(f"the VM runner is required here, but: {why}")
-    pytest.skip(why)
+    skip_unless(_prepared(), "CANDRIVE_REQUIRE_VM", "the VM runner")
 
 
 def run(*cmd: str, **env: str) -> subprocess.CompletedProcess[str]:

@@ -68,17 +68,22 @@ def vcan_missing() -> str | None:
     return None
 
 
-def require_vcan() -> None:
-    """Skip, with the reason, where the tier cannot run; fail instead under
-    CANDRIVE_REQUIRE_VCAN=1 (the VM runner sets it: there vcan0 always exists)."""
+def skip_unless(why: str | None, required_by: str, what: str) -> None:
+    """Skip, with the reason ``why`` (None: nothing missing), or fail instead where the
+    environment variable ``required_by`` says ``what`` must run here."""
     import pytest
 
-    why = vcan_missing()
     if why is None:
         return
-    if os.environ.get("CANDRIVE_REQUIRE_VCAN"):
-        pytest.fail(f"the vcan tier is required here, but: {why}")
+    if os.environ.get(required_by):
+        pytest.fail(f"{what} is required here, but: {why}")
     pytest.skip(why)
+
+
+def require_vcan() -> None:
+    """Where vcan0 is missing: skip, or fail under CANDRIVE_REQUIRE_VCAN=1 (the VM runner
+    sets it: there vcan0 always exists)."""
+    skip_unless(vcan_missing(), "CANDRIVE_REQUIRE_VCAN", "the vcan tier")
 
 
 def ip(*args: str) -> None:
