@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from candrive.codec import Codec
 from candrive.config import load_config
-from candrive.core import BATCH_MIN, DriveCore
+from candrive.control.goto_pose import Fault
+from candrive.core import BATCH_MIN, DriveCore, received_at
 from candrive.frames import Command, OutFrame, RawFrame
 from tests.conftest import ROOT
 
@@ -121,3 +122,80 @@ def test_a_long_drain_goes_through_the_batch_path(kind: str) -> None:
     core.ingest.feed_feedback_run = lambda t, p: calls.append(len(t)) or real(t, p)  # type: ignore[method-assign]
     core.receive_many(frames, 1.0)
     assert calls and sum(calls) == len(frames)
+
+
+@given(
+    now=st.floats(0, 1e6),
+    wait=st.floats(0, 1.0),
+    age_us=st.integers(-(10**7), 10**7),
+    wall_us=st.integers(0, 2 * 10**15),
+)
+def test_received_at_lies_within_the_wait(
+    now: float, wait: float, age_us: int, wall_us: int
+) -> None:
+    earliest = now - wait
+    t = received_at(wall_us - age_us, now, wall_us, earliest)
+    assert earliest <= t <= now
+    if 0 <= age_us * 1e-6 <= wait:  # a plausible stamp: the age is kept
+        assert t == pytest.approx(now - age_us * 1e-6, abs=1e-9 * max(1.0, now))
+    assert received_at(wall_us - age_us, now, None, earliest) == now
+
+
+def _stale_tick(core: DriveCore, ticks: list[float]) -> float | None:
+    for now in ticks:
+        core.tick(now)
+        if core.faults & Fault.STALE_FEEDBACK:
+            return now
+    return None
+
+
+@pytest.mark.parametrize("rate_hz", [100, 2000])  # 2 kHz: reads of 40, the batch path
+@pytest.mark.parametrize("wall_step_s", [0.0, 5.0, -5.0])
+def test_frames_read_at_ticks_keep_the_staleness_deadline(rate_hz: int, wall_step_s: float) -> None:
+    """The daemon reads the raw socket at each tick, so frames wait up to a period.  The
+    deadline still runs from the kernel's receive time: a core fed per frame as each
+    arrives and one fed at the ticks (with the wall clock and the previous read time)
+    declare stale feedback at the same tick.  A step of the wall clock between receipt
+    and read moves it by at most the wait (one period here)."""
+    cfg = CONFIGS["differential"]
+    codec = Codec(cfg)
+    per_frame = DriveCore(cfg, Codec(cfg))
+    at_ticks = DriveCore(cfg, Codec(cfg))
+    period = 1.0 / cfg.control.command_rate_hz
+    m0, w0_us = 50.0, 1_765_000_000_000_000  # monotonic and wall clocks at the start
+    dt = 1.0 / rate_hz
+    n = int(1.0 * rate_hz)  # one second of feedback, then none
+    arrivals = [m0 + 0.0037 + k * dt for k in range(n)]
+    frames = []
+    for k, t in enumerate(arrivals):
+        (f,) = codec.encode_counts(1000 + 3 * k, 1000 + 4 * k)
+        frames.append((RawFrame(f.arbitration_id, f.data), w0_us + round((t - m0) * 1e6)))
+    ticks = [m0 + period * j for j in range(1, int(2.0 / period))]
+    pending = list(zip(arrivals, frames, strict=True))
+    last_read = m0
+    for now in ticks:
+        batch = [fr for t, fr in pending if t <= now]
+        for t, fr in pending[: len(batch)]:
+            per_frame.receive(fr[0], fr[1], t)
+        pending = pending[len(batch) :]
+        step = wall_step_s if now > m0 + 0.5 else 0.0  # the wall clock steps at 0.5 s
+        wall_us = w0_us + round((now - m0 + step) * 1e6)
+        if batch:
+            at_ticks.receive_many(batch, now, wall_us=wall_us, earliest=last_read)
+        last_read = now
+    assert per_frame.ingest.frames.as_dict() == at_ticks.ingest.frames.as_dict()
+    assert per_frame.pose == pytest.approx(at_ticks.pose)
+    assert per_frame._last_fb_now is not None and at_ticks._last_fb_now is not None
+    if wall_step_s == 0.0:
+        assert at_ticks._last_fb_now == pytest.approx(per_frame._last_fb_now, abs=1e-6)
+    else:
+        assert 0 <= per_frame._last_fb_now - at_ticks._last_fb_now <= period + 1e-9 or (
+            0 <= at_ticks._last_fb_now - per_frame._last_fb_now <= period + 1e-9
+        )
+    later = [m0 + 1.0 + period * j for j in range(1, 40)]
+    a, b = _stale_tick(per_frame, later), _stale_tick(at_ticks, later)
+    assert a is not None and b is not None
+    if wall_step_s == 0.0:
+        assert b == a
+    else:
+        assert b - period - 1e-9 <= a <= b + period + 1e-9

@@ -7,12 +7,15 @@ import itertools
 import json
 import os
 import socket
+import struct
 import time
 import uuid
 from pathlib import Path
 
+import can
 import pytest
 
+import candrive.daemon as dmod
 from candrive.control.goto_pose import Fault, State
 from candrive.frames import Command
 from candrive.systemd import SdNotify
@@ -468,43 +471,49 @@ def test_send_failures_become_a_bus_error(tmp_path: Path) -> None:
     arun(body())
 
 
-def test_frames_queued_at_stop_go_into_the_persisted_pose(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """SIGTERM while frames wait in the socket: they are read (after the zero commands)
-    before the pose is persisted.  A Unix datagram pair stands in for the raw CAN socket
-    (this kernel has none; the vcan tier runs the real one)."""
-    import struct
+class PairBus(can.BusABC):
+    """A bus whose ``socket`` is one end of a Unix datagram pair, standing in for the raw
+    CAN socket (this kernel has none; the vcan tier runs the real one).  It records what
+    the daemon sends, with the monotonic time."""
 
-    import can
+    def __init__(self, sock: socket.socket) -> None:
+        super().__init__(channel="pair")
+        self.socket = sock
+        self.sent: list[tuple[float, can.Message]] = []
 
-    import candrive.daemon as dmod
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
 
-    class PairBus(can.BusABC):
-        def __init__(self, sock: socket.socket) -> None:
-            super().__init__(channel="pair")
-            self.socket = sock
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((time.monotonic(), msg))
 
-        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
-            return None, False
 
-        def send(self, msg: can.Message, timeout: float | None = None) -> None:
-            pass
-
+def _pair_bus(monkeypatch: pytest.MonkeyPatch) -> tuple[socket.socket, PairBus]:
+    """(the writing end, the bus the daemon opens), the daemon reading as on socketcan."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     a.setblocking(False)
     b.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
     bus = PairBus(b)
     monkeypatch.setattr(dmod, "open_bus", lambda *a, **k: bus)
     monkeypatch.setattr(dmod, "raw_can_socket", lambda bus: bus.socket)
+    return a, bus
+
+
+def test_frames_queued_at_stop_go_into_the_persisted_pose(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM while frames wait in the socket: they are read (after the zero commands)
+    before the pose is persisted.  A Unix datagram pair stands in for the raw CAN socket
+    (this kernel has none; the vcan tier runs the real one)."""
+    a, bus = _pair_bus(monkeypatch)
     cfg = daemon_config(tmp_path)
 
     async def body() -> dmod.Daemon:
         d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
         task = asyncio.create_task(d.run())
         await asyncio.sleep(0.2)
-        asyncio.get_running_loop().remove_reader(b.fileno())  # the loop is "busy"
-        for k in range(8):  # a Unix datagram queue holds ~10
+        # sent and stopped with no await between: no tick reads them, only the stop does
+        for k in range(8):
             a.send(struct.pack("=IB3xii", 0x100, 8, 100 * k, 110 * k))
             time.sleep(0.001)  # distinct kernel timestamps
         d.request_stop()
@@ -513,8 +522,68 @@ def test_frames_queued_at_stop_go_into_the_persisted_pose(
 
     d = arun(body())
     a.close()
-    b.close()
+    bus.socket.close()
     assert d.core is not None and d.core.ingest.frames["feedback"] == 8
     saved = json.loads(cfg.state.file.read_text())
     assert saved["counts"] == [700, 770]
     assert saved["x"] == pytest.approx(0.0735, abs=1e-3)  # (700 + 770) / 2 counts
+
+
+@pytest.mark.parametrize("rate_hz", [50.0, 10.0])
+def test_the_raw_socket_is_read_at_the_ticks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, rate_hz: float
+) -> None:
+    """On socketcan the daemon reads the socket just before each tick (every 20 ms at
+    most, when the command period is longer), not once per frame.  200 Hz feedback
+    arrives; every frame is counted, the reads follow the ticks, and when the feedback
+    stops, stale feedback is declared by the deadline (from the last frame's receipt) plus
+    two periods, as with a read per frame."""
+    a, bus = _pair_bus(monkeypatch)
+    cfg = daemon_config(tmp_path, command_rate_hz=rate_hz)
+    period = 1.0 / rate_hz
+    reads: list[float] = []
+
+    async def body() -> tuple[dmod.Daemon, float, float | None]:
+        d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
+        real = d._read_pending
+
+        def counted() -> None:
+            reads.append(time.monotonic())
+            real()
+
+        d._read_pending = counted  # type: ignore[method-assign]
+        task = asyncio.create_task(d.run())
+        await asyncio.sleep(0.2)
+        t_last = 0.0
+        t_end = time.monotonic() + 1.5
+        k = 0
+        while time.monotonic() < t_end:
+            a.send(struct.pack("=IB3xii", 0x100, 8, 3 * k, 4 * k))
+            t_last = time.monotonic()
+            k += 1
+            await asyncio.sleep(0.005)
+        sent = k
+        stale_at = None
+        while time.monotonic() < t_last + 1.0:
+            assert d.core is not None
+            if stale_at is None and d.core.faults & Fault.STALE_FEEDBACK:
+                stale_at = time.monotonic()
+            await asyncio.sleep(0.002)
+        assert d.core is not None and d.core.ingest.frames["feedback"] == sent
+        d.request_stop()
+        await task
+        return d, t_last, stale_at
+
+    d, t_last, stale_at = arun(body())
+    a.close()
+    bus.socket.close()
+    assert d.core is not None
+    spans = [r for r in reads if r < t_last]
+    rate = (len(spans) - 1) / (spans[-1] - spans[0])
+    assert rate == pytest.approx(1.0 / d.read_interval_s, rel=0.2), rate
+    assert d.read_interval_s == pytest.approx(min(period, 0.02))
+    assert stale_at is not None
+    assert stale_at - t_last <= d.core.timeout_s + 2 * period + 0.02
+    assert stale_at - t_last >= d.core.timeout_s - 0.01
+    # the zero command follows at once (no goal here, so every command is zero)
+    assert all(bytes(m.data[:4]) == bytes(4) for t, m in bus.sent if m.arbitration_id == 0x200)

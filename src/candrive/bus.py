@@ -8,6 +8,7 @@ frames still arrive for the bus-health state.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import socket
@@ -130,9 +131,17 @@ def os_errno(exc: BaseException) -> int | None:
 CANFD_MTU = 72
 _HEAD = struct.Struct("=IB")  # struct can_frame: can_id, len (then pad, res0, len8_dlc)
 _TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS: tv_sec, tv_nsec
+_U32 = struct.Struct("=I")  # SO_RXQ_OVFL: the socket's drop count
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_FLAGS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
 _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+_ANC_SIZE = (
+    socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_U32.size)
+    if hasattr(socket, "CMSG_SPACE")
+    else 0
+)
+RCVBUF_WANTED = 1 << 20  # bytes; the kernel caps it at net.core.rmem_max (and doubles it)
 
 
 class SocketReader:
@@ -142,14 +151,35 @@ class SocketReader:
     ``can.Message``.  It gives exactly what python-can's ``capture_message`` gives (the
     same ID masking, flags, data and float timestamp; ``tests/vcan`` and
     ``tests/test_bus.py`` check this frame for frame) for a fraction of the cost.
-    The socket stays as python-can configured it (filters, error mask, timestamps);
-    reads are non-blocking through ``MSG_DONTWAIT``.
+    Reads are non-blocking through ``MSG_DONTWAIT``.
+
+    The socket keeps python-can's filters and error mask.  The reader makes sure of
+    kernel timestamps (``timestamped`` says whether the kernel agreed), turns on
+    ``SO_RXQ_OVFL`` so that frames the kernel dropped because the receive queue was full
+    are counted (``kernel_dropped``, the socket's running total), and asks for a
+    receive buffer of :data:`RCVBUF_WANTED` (``rcvbuf_bytes`` is what it got), since the
+    daemon lets frames wait in the queue until its next tick.
     """
 
-    __slots__ = ("sock",)
+    __slots__ = ("kernel_dropped", "rcvbuf_bytes", "sock", "timestamped")
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
+        self.kernel_dropped = 0
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            self.timestamped = True
+        except OSError:
+            self.timestamped = False
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+        with contextlib.suppress(OSError):
+            if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < RCVBUF_WANTED:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_WANTED)
+        try:
+            self.rcvbuf_bytes = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        except OSError:
+            self.rcvbuf_bytes = 0
 
     def recv(self) -> tuple[RawFrame, float | None] | None:
         """The next frame and its kernel timestamp (s; None if the kernel gave none),
@@ -161,17 +191,71 @@ class SocketReader:
             cf, anc, _flags, _addr = self.sock.recvmsg(CANFD_MTU, _ANC_SIZE, socket.MSG_DONTWAIT)
         except BlockingIOError:
             return None
-        return parse_can_frame(cf, anc)
+        frame, ts, dropped = _parse(cf, anc)
+        if dropped > self.kernel_dropped:
+            self.kernel_dropped = dropped
+        return frame, ts
+
+    def drain(
+        self, out: list[tuple[RawFrame, int]], limit: int, fallback_us: int
+    ) -> OSError | None:
+        """Append up to ``limit`` queued frames to ``out`` as ``(frame, t_us)``, with
+        ``t_us = round(timestamp * 1e6)`` (``fallback_us`` for a frame without one), until
+        the queue is empty.  Returns the error that ended the drain (interface down or
+        gone), or None; the frames read before it are in ``out``.
+        """
+        recvmsg = self.sock.recvmsg
+        dontwait = socket.MSG_DONTWAIT
+        append = out.append
+        head = _HEAD.unpack_from
+        timespec = _TIMESPEC.unpack_from
+        make = tuple.__new__
+        dropped = self.kernel_dropped
+        err: OSError | None = None
+        for _ in range(limit):
+            try:
+                cf, anc, _flags, _addr = recvmsg(CANFD_MTU, _ANC_SIZE, dontwait)
+            except BlockingIOError:
+                break
+            except OSError as e:
+                err = e
+                break
+            if len(cf) == 16 and len(anc) == 1:  # the common frame: classic, stamped
+                level, kind, payload = anc[0]
+                can_id, n = head(cf)
+                if not can_id & _FLAGS and n <= 8 and kind == _SO_TIMESTAMPNS and level == 1:
+                    sec, nsec = timespec(payload)
+                    frame = make(
+                        RawFrame, (can_id & 0x7FF, cf[8 : 8 + n], False, False, False, False)
+                    )
+                    append((frame, round((sec + nsec * 1e-9) * 1e6)))
+                    continue
+            frame, ts, d = _parse(cf, anc)  # everything else, exactly as python-can
+            if d > dropped:
+                dropped = d
+            append((frame, fallback_us if ts is None else round(ts * 1e6)))
+        self.kernel_dropped = dropped
+        return err
 
 
 def parse_can_frame(cf: bytes, anc: list[tuple[int, int, bytes]]) -> tuple[RawFrame, float | None]:
     """One datagram of a raw CAN socket (and its ancillary data) as a frame and time."""
+    frame, ts, _dropped = _parse(cf, anc)
+    return frame, ts
+
+
+def _parse(cf: bytes, anc: list[tuple[int, int, bytes]]) -> tuple[RawFrame, float | None, int]:
+    """:func:`parse_can_frame`, and the socket's drop count if the kernel sent one."""
     can_id, n = _HEAD.unpack_from(cf)
     ts = None
+    dropped = 0
     for level, kind, payload in anc:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
-            sec, nsec = _TIMESPEC.unpack_from(payload)
-            ts = sec + nsec * 1e-9
+        if level == socket.SOL_SOCKET:
+            if kind == _SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                ts = sec + nsec * 1e-9
+            elif kind == _SO_RXQ_OVFL and len(payload) >= _U32.size:
+                dropped = _U32.unpack_from(payload)[0]
     eff = bool(can_id & CAN_EFF_FLAG)
     rtr = bool(can_id & CAN_RTR_FLAG)
     if n > 8 and n not in _FD_LENGTHS:  # as python-can: up to the next CAN FD length
@@ -184,7 +268,7 @@ def parse_can_frame(cf: bytes, anc: list[tuple[int, int, bytes]]) -> tuple[RawFr
         bool(can_id & CAN_ERR_FLAG),
         len(cf) == CANFD_MTU,
     )
-    return frame, ts
+    return frame, ts, dropped
 
 
 def raw_can_socket(bus: Any) -> socket.socket | None:

@@ -81,6 +81,20 @@ def art_params(cfg: Config) -> ArtParams:
     )
 
 
+def received_at(t_us: int, now: float, wall_us: int | None, earliest: float | None) -> float:
+    """The monotonic time a frame stamped ``t_us`` (wall clock, µs) was received, for a
+    read at monotonic ``now`` when the wall clock read ``wall_us``; within
+    ``[earliest, now]``.  Without ``wall_us``: ``now``."""
+    if wall_us is None:
+        return now
+    t = now - (wall_us - t_us) * 1e-6
+    if t > now:
+        return now
+    if earliest is not None and t < earliest:
+        return earliest
+    return t
+
+
 @dataclass(slots=True)
 class CoreCounters:
     goals_refused: int = 0
@@ -164,10 +178,26 @@ class DriveCore:
                 self._input(ev, now)
         return cls
 
-    def receive_many(self, items: Sequence[tuple[CanFrame, int]], now: float) -> None:
+    def receive_many(
+        self,
+        items: Sequence[tuple[CanFrame, int]],
+        now: float,
+        *,
+        wall_us: int | None = None,
+        earliest: float | None = None,
+    ) -> None:
         """Frames read together (one drain of the socket at ``now``), in order: the same
         as :meth:`receive` for each, with runs of :data:`BATCH_MIN` or more feedback
-        frames through the odometry's vectorized batch path."""
+        frames through the odometry's vectorized batch path.
+
+        Frames that waited in the socket's queue since the previous read at ``earliest``
+        were received by the kernel before ``now``.  With ``wall_us``, the wall clock at
+        ``now`` on the frames' time base (the kernel stamps them with it), a feedback
+        frame's monotonic receive time for the staleness deadline is
+        ``now − (wall_us − t_us) / 1e6``, kept within ``[earliest, now]`` so that a step
+        of the wall clock can shift it by at most the wait, never fake stale feedback.
+        Without them, ``now`` is the receive time of every frame.
+        """
         classify = self.codec.classify
         run_t: list[int] = []
         run_p: list[Any] = []
@@ -178,27 +208,36 @@ class DriveCore:
                 run_p.append(payload)
                 continue
             if run_t:
-                self._feedback_run(run_t, run_p, now)
+                self._feedback_run(run_t, run_p, now, wall_us, earliest)
                 run_t, run_p = [], []
             self.receive(frame, t_us, now)  # classified again: such frames are rare
         if run_t:
-            self._feedback_run(run_t, run_p, now)
+            self._feedback_run(run_t, run_p, now, wall_us, earliest)
 
-    def _feedback_run(self, t_us: list[int], payloads: list[Any], now: float) -> None:
+    def _feedback_run(
+        self,
+        t_us: list[int],
+        payloads: list[Any],
+        now: float,
+        wall_us: int | None,
+        earliest: float | None,
+    ) -> None:
+        last_ok = -1
         if len(t_us) < BATCH_MIN:  # the batch path's set-up would cost more
-            ingest = self.ingest
-            for t, p in zip(t_us, payloads, strict=True):
-                cls, outcome = ingest.feed_feedback(t, p)
-                if cls is FrameClass.FEEDBACK:
-                    if outcome is Outcome.UPDATE or outcome is Outcome.PENDING:
-                        self._last_fb_now = now
+            feed = self.ingest.feed_feedback
+            glitch = False
+            for i, (t, p) in enumerate(zip(t_us, payloads, strict=True)):
+                cls, outcome = feed(t, p)
+                if outcome is Outcome.UPDATE or outcome is Outcome.PENDING:
+                    last_ok = i
                 elif cls is FrameClass.GLITCH:
-                    self._warn(Warn.GLITCH, now)
-            return
-        ok, glitches, _ = self.ingest.feed_feedback_run(t_us, payloads)
-        if ok:
-            self._last_fb_now = now
-        if glitches:
+                    glitch = True
+        else:
+            _ok, glitches, _nonmono, last_ok = self.ingest.feed_feedback_run(t_us, payloads)
+            glitch = glitches > 0
+        if last_ok >= 0:
+            self._last_fb_now = received_at(t_us[last_ok], now, wall_us, earliest)
+        if glitch:
             self._warn(Warn.GLITCH, now)
 
     def _input(self, ev: Any, now: float) -> None:

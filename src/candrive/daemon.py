@@ -3,12 +3,16 @@
 One ``asyncio.TaskGroup`` of named tasks, each doing I/O only; every decision belongs to
 the sans-IO :class:`~candrive.core.DriveCore`:
 
-* ``receive`` owns the bus: opens it (retrying with backoff while it is absent or lost),
-  reads frames with ``loop.add_reader`` where the bus has a file descriptor (socketcan)
-  or a reader thread where it has none (the ``virtual`` bus), and feeds the core;
-* ``tick`` calls ``core.tick(time.monotonic())`` at ``control.command_rate_hz``, hands
-  the frames to ``send`` with a deadline of one period, and pets the systemd watchdog,
-  so a hung loop is detected;
+* ``receive`` owns the bus: opens it (retrying with backoff while it is absent or lost)
+  and sets up reading.  On socketcan the raw socket is read without building
+  ``can.Message`` (:class:`~candrive.bus.SocketReader`), just before each tick: the
+  frames wait in the kernel's queue, stamped by the kernel, and one wake-up serves a
+  whole period of them (see :meth:`Daemon._read_pending`).  Another bus with a file
+  descriptor is read with ``loop.add_reader``; one without (the ``virtual`` bus) by a
+  reader thread;
+* ``tick`` feeds the core every pending frame, calls ``core.tick(time.monotonic())`` at
+  ``control.command_rate_hz``, hands the frames to ``send`` with a deadline of one
+  period, and pets the systemd watchdog, so a hung loop is detected;
 * ``send`` writes frames without blocking; a frame past its deadline, or one the bus
   cannot take now, is dropped and counted (SEND_DROPPED), never sent late; persistent
   failure is a BUS_ERROR fault;
@@ -61,7 +65,9 @@ SEND_QUEUE = 64
 PERSISTENT_SEND_FAILURE_S = 0.5
 BACKOFF_MIN_S = 0.1
 BACKOFF_MAX_S = 5.0
-READ_BATCH = 512
+READ_BATCH = 512  # frames read per drain at most (python-can buses)
+RAW_READ_LIMIT = 4096  # frames read per drain at most (raw socket; the kernel holds fewer)
+RX_HOLD_MAX_S = 0.02  # frames wait in the socket at most this long (≈ 150 on a full bus)
 RX_INBOX = 4096  # frames waiting for the loop (reader-thread fallback only)
 
 
@@ -103,6 +109,18 @@ class Daemon:
         self.frames_filtered = 0
         self._soft_filter = not kernel_filtered(self.interface)
         self._filter_ids = self.codec.input_ids
+        self._reader: SocketReader | None = None  # the raw socket, read at each tick
+        self._inbox: deque[tuple[Any, float]] | None = None  # the reader thread's frames
+        self._last_read = 0.0  # monotonic time of the last read of the raw socket
+        self._dropped_before = 0  # kernel drops on raw sockets closed since start
+        hold = min(self.period_s, RX_HOLD_MAX_S)
+        self.read_interval_s = self.period_s / math.ceil(self.period_s / hold - 1e-9)
+
+    @property
+    def kernel_dropped(self) -> int:
+        """Frames the kernel dropped because our receive queue was full (SO_RXQ_OVFL)."""
+        r = self._reader
+        return self._dropped_before + (r.kernel_dropped if r is not None else 0)
 
     # ------------------------------------------------------------------ lifecycle
     def request_stop(self) -> None:
@@ -179,15 +197,9 @@ class Daemon:
         bus = self.bus
         if bus is None or self.core is None:
             return
-        raw = raw_can_socket(bus)
         try:
-            if raw is not None:
-                reader = SocketReader(raw)
-                for _ in range(8):  # at most 8 × READ_BATCH frames
-                    before = self.frames_received
-                    self._on_readable_raw(reader)
-                    if self.frames_received - before < READ_BATCH:
-                        break
+            if self._reader is not None:
+                self._read_pending()
             else:
                 for _ in range(RX_INBOX):
                     msg = bus.recv(timeout=0)
@@ -226,6 +238,9 @@ class Daemon:
         return True
 
     def _close(self) -> None:
+        if self._reader is not None:
+            self._dropped_before += self._reader.kernel_dropped
+            self._reader = None
         bus, self.bus = self.bus, None
         if bus is not None:
             with contextlib.suppress(Exception):
@@ -256,15 +271,22 @@ class Daemon:
             self._lost.clear()
             bus = self.bus
             raw = raw_can_socket(bus)
-            fd = raw.fileno() if raw is not None else bus_fileno(bus)
+            fd = None if raw is not None else bus_fileno(bus)
             stop_reader = threading.Event()
             thread: threading.Thread | None = None
-            if raw is not None:  # socketcan: read the socket ourselves (the hot path)
-                loop.add_reader(raw.fileno(), self._on_readable_raw, SocketReader(raw))
+            if raw is not None:  # socketcan: the tick reads the socket (the hot path)
+                reader = SocketReader(raw)
+                if not reader.timestamped:  # deferred reads need the kernel's timestamps
+                    log.warning("no kernel timestamps on %s: reading frames as they come", raw)
+                    fd = raw.fileno()
+                    loop.add_reader(fd, self._read_pending)
+                self._last_read = time.monotonic()
+                self._reader = reader
             elif fd is not None:
                 loop.add_reader(fd, self._on_readable, bus)
             else:
                 inbox: deque[tuple[Any, float]] = deque()
+                self._inbox = inbox
                 thread = threading.Thread(
                     target=self._reader_thread,
                     args=(bus, loop, inbox, stop_reader),
@@ -279,6 +301,7 @@ class Daemon:
                     with contextlib.suppress(Exception):
                         loop.remove_reader(fd)
                 stop_reader.set()
+                self._inbox = None
                 if thread is not None:
                     await asyncio.to_thread(thread.join, 1.0)
             self._close()
@@ -296,34 +319,46 @@ class Daemon:
                 return
             self._handle(msg, time.monotonic())
 
-    def _on_readable_raw(self, reader: SocketReader) -> None:
-        """The socketcan hot path: drain the raw socket without building can.Message,
-        then hand what was read to the core in one go (frames queued behind each other
-        go through the odometry's batch path)."""
+    def _read_pending(self) -> None:
+        """Every pending frame to the core.  On socketcan (the hot path): read every
+        frame queued on the raw socket, without building ``can.Message``, and hand them
+        to the core in one go; with a reader thread, what is left in its inbox.
+
+        The tick task calls this before each ``core.tick`` (and every
+        :data:`RX_HOLD_MAX_S` when the period is longer), so the frames of a whole period
+        cost one wake-up instead of one each.  Nothing is lost by the wait: nothing
+        leaves the core before the tick; each frame carries the kernel's receive time for
+        integration; and for deadlines its monotonic receive time is recovered from that
+        stamp (see :meth:`~candrive.core.DriveCore.receive_many`).  Frames the kernel
+        could not queue are counted (:attr:`kernel_dropped`), never silently lost.
+        """
+        reader = self._reader
+        if reader is None:
+            if self._inbox:  # the reader thread's frames not yet handed over
+                self._drain(self._inbox)
+            return
         items: list[tuple[RawFrame, int]] = []
-        lost: OSError | None = None
-        recv = reader.recv
-        monotonic = time.monotonic
-        for _ in range(READ_BATCH):
-            try:
-                got = recv()
-            except OSError as e:
-                lost = e
-                break
-            if got is None:
-                break
-            frame, ts = got
-            items.append((frame, round((ts if ts is not None else monotonic()) * 1e6)))
+        dropped = reader.kernel_dropped
+        now = time.monotonic()
+        wall_us = round(time.time() * 1e6)
+        lost = reader.drain(items, RAW_READ_LIMIT, wall_us)
+        earliest, self._last_read = self._last_read, now
         if items:
-            now = monotonic()
-            if len(items) == 1:
-                self._handle_frame(items[0][0], items[0][1], now)
-            else:
-                self._handle_many(items, now)
+            self._handle_many(items, now, wall_us, earliest)
+        if reader.kernel_dropped > dropped:
+            self._throttle(
+                "kernel_dropped",
+                logging.WARNING,
+                "the kernel dropped %d frames: the receive queue (%d bytes) was full",
+                reader.kernel_dropped - dropped,
+                reader.rcvbuf_bytes,
+            )
         if lost is not None:
             self._bus_lost(lost)
 
-    def _handle_many(self, items: list[tuple[RawFrame, int]], now: float) -> None:
+    def _handle_many(
+        self, items: list[tuple[RawFrame, int]], now: float, wall_us: int, earliest: float
+    ) -> None:
         """Frames read together: error frames feed bus health one by one, the rest go to
         the core's :meth:`~candrive.core.DriveCore.receive_many`."""
         core = self.core
@@ -333,12 +368,12 @@ class Daemon:
             if frame.is_error_frame:
                 if i > start:
                     self.frames_received += i - start
-                    core.receive_many(items[start:i], now)
+                    core.receive_many(items[start:i], now, wall_us=wall_us, earliest=earliest)
                 self._handle_frame(frame, t_us, now)
                 start = i + 1
         if start < len(items):
             self.frames_received += len(items) - start
-            core.receive_many(items[start:], now)
+            core.receive_many(items[start:], now, wall_us=wall_us, earliest=earliest)
 
     def _reader_thread(
         self,
@@ -369,6 +404,9 @@ class Daemon:
                     loop.call_soon_threadsafe(self._drain, inbox)
 
     def _drain(self, inbox: deque[tuple[Any, float]]) -> None:
+        """The reader thread's frames, in the loop: scheduled when the first arrives in
+        an empty inbox, and run by the tick too (so a frame appended just as a drain
+        ended still reaches the core before the tick)."""
         while inbox:
             msg, now = inbox.popleft()
             self._handle(msg, now)
@@ -407,9 +445,14 @@ class Daemon:
         wd = self.notify.watchdog_interval_s
         last_wd = -math.inf
         last_status = -math.inf
+        early = min(1e-4, self.period_s / 100)  # a timer may fire this much early
         nxt = loop.time()
         while True:
+            self._read_pending()  # every pending frame reaches the core before the tick
             now = time.monotonic()
+            if now < nxt - early:  # a read between ticks: the period is longer than the hold
+                await asyncio.sleep(self._next_wake(nxt) - now)
+                continue
             frames = core.tick(now)
             deadline = now + self.period_s
             for f in frames:
@@ -425,11 +468,15 @@ class Daemon:
                 last_status = now
                 self._check_counts()
             nxt += self.period_s
-            delay = nxt - loop.time()
-            if delay < 0:  # we fell behind: skip the missed ticks, never burst
+            if nxt < loop.time():  # we fell behind: skip the missed ticks, never burst
                 nxt = loop.time()
-                delay = 0.0
-            await asyncio.sleep(delay)
+            await asyncio.sleep(max(0.0, self._next_wake(nxt) - loop.time()))
+
+    def _next_wake(self, next_tick: float) -> float:
+        """The next tick, or the next read of the raw socket if that comes first."""
+        if self._reader is None:
+            return next_tick
+        return min(next_tick, self._last_read + self.read_interval_s)
 
     async def _send_task(self) -> None:
         q = self._queue
@@ -512,7 +559,8 @@ class Daemon:
         c = core.counters
         return (
             f"frames received {self.frames_received} ({by_class or 'none'}), "
-            f"filtered {self.frames_filtered}; commands formed {c.commands_sent}, "
+            f"filtered {self.frames_filtered}, dropped by the kernel {self.kernel_dropped}; "
+            f"commands formed {c.commands_sent}, "
             f"dropped {c.send_dropped}"
         )
 

@@ -19,6 +19,7 @@ from candrive.kinematics import Pose
 from candrive.odometry import (
     OUT_GLITCH,
     OUT_NONMONO,
+    OUT_OK,
     ArticulatedGeometry,
     ArticulatedOdometry,
     BatchResult,
@@ -128,10 +129,11 @@ class Ingest:
 
     def feed_feedback_run(
         self, t_us: Sequence[int], payloads: Sequence[tuple[Any, Any]]
-    ) -> tuple[int, int, int]:
+    ) -> tuple[int, int, int, int]:
         """Decoded feedback frames (``classify``'s payloads, in order) through the
         odometry's batch path, which gives what :meth:`feed` gives frame by frame.
-        Returns the counts (ok, glitch, non_monotonic)."""
+        Returns the counts (ok, glitch, non_monotonic) and the index of the last
+        accepted frame (−1 if none)."""
         a = [p[0] for p in payloads]
         b = [p[1] for p in payloads]
         odo = self.odometry
@@ -139,4 +141,9 @@ class Ingest:
             res = odo.feed_split_batch(a, t_us, b) if self._split else odo.feed_batch(t_us, a, b)
         else:
             res = odo.feed_batch(t_us, a, b)
-        return self.frames.add_batch(res)
+        ok, ng, nn = self.frames.add_batch(res)
+        last = -1
+        if ok:
+            accepted = np.flatnonzero(res.frame_outcomes == OUT_OK)
+            last = int(accepted[-1])
+        return ok, ng, nn, last

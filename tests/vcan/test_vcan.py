@@ -71,6 +71,14 @@ def last_pose(frames: list[tuple[float, int, bytes]]) -> dict[str, Any]:
     return decode(poses[-1])
 
 
+FEEDBACK_CLASSES = ("feedback", "glitch", "non_monotonic")
+
+
+def fed_frames(counts: dict[str, int]) -> int:
+    """Feedback frames read, accepted or not (the classes a feedback frame can get)."""
+    return sum(counts.get(c, 0) for c in FEEDBACK_CLASSES)
+
+
 def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: Path) -> None:
     """`candrive run` and `candrive sim` as processes; the goal comes from cansend."""
     cfg = vcan_config(tmp_path)
@@ -350,9 +358,15 @@ def test_flood_of_foreign_frames_loses_no_feedback(
         )
     assert len(flood) > 3_000  # > 300 frames/s over the 10 s, beside 100 Hz feedback
     counts = flood_run["daemon"].summary()
-    assert counts["feedback"] == flood_run["sim"].sent(), counts
+    # every frame the sim sent was read, and classified as replay classifies the log: a
+    # sim stalled between sampling its counters and sending (the guest is emulated and
+    # busy) can make a rare frame implausible for its kernel time, i.e. a glitch
+    assert fed_frames(counts) == flood_run["sim"].sent(), counts
+    assert counts["kernel_dropped"] == 0  # the frames waiting for the tick all fitted
     res = replay(flood_run["cfg"], flood_run["dump"].path)
-    assert res["frames"]["feedback"] == counts["feedback"]
+    assert fed_frames(counts) == fed_frames(res["frames"])
+    for cls in FEEDBACK_CLASSES:
+        assert counts.get(cls, 0) == res["frames"][cls], cls
     assert_pose_equal(last_pose(frames), res["final_pose"])
 
 
@@ -375,8 +389,10 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
 
     theirs_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     ours_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
+    drain_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     try:
         reader = SocketReader(ours_bus.socket)
+        drainer = SocketReader(drain_bus.socket)  # what the daemon's tick does
         sent = [
             "100#0102030405060708",
             "7FF#",
@@ -387,7 +403,13 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
         ]
         for f in sent:
             cansend(f)
-        for _ in sent:
+        drained: list[tuple[Any, int]] = []
+        deadline = time.time() + 10
+        while len(drained) < len(sent) and time.time() < deadline:
+            assert drainer.drain(drained, 4096, 0) is None
+            time.sleep(0.01)
+        assert len(drained) == len(sent)
+        for k in range(len(sent)):
             theirs = theirs_bus.recv(timeout=10)
             got = None
             deadline = time.time() + 10
@@ -403,7 +425,46 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
             assert (ours.is_error_frame, ours.is_fd) == (theirs.is_error_frame, theirs.is_fd)
             assert bytes(ours.data) == bytes(theirs.data)
             assert ts is not None and round(ts * 1e6) == round(theirs.timestamp * 1e6)
+            assert drained[k] == (ours, round(ts * 1e6))
         assert reader.recv() is None
     finally:
         theirs_bus.shutdown()
         ours_bus.shutdown()
+        drain_bus.shutdown()
+
+
+def test_frames_the_kernel_drops_are_counted() -> None:
+    """The daemon lets frames wait in the socket until its tick, so it must know when the
+    queue overflowed: SO_RXQ_OVFL on a real socket with a tiny receive buffer.  The
+    frames read are the first ones, in order, and once the next frame arrives (it carries
+    the kernel's count) every frame sent is either read or counted as dropped."""
+    import socket
+
+    import can
+
+    from candrive.bus import SocketReader
+
+    bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
+    tx = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
+    try:
+        reader = SocketReader(bus.socket)
+        assert reader.rcvbuf_bytes >= 200_000  # raised (or already large)
+        bus.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a few frames
+        n = 300
+        for k in range(n):
+            tx.send(can.Message(arbitration_id=0x100, data=k.to_bytes(2, "little") * 4))
+        time.sleep(0.5)
+        got: list[tuple[Any, int]] = []
+        assert reader.drain(got, 4096, 0) is None
+        assert 0 < len(got) < n
+        assert [int.from_bytes(f.data[:2], "little") for f, _ in got] == list(range(len(got)))
+        # the kernel reports the count with the first frame queued after the drops
+        assert reader.kernel_dropped == 0
+        tx.send(can.Message(arbitration_id=0x100, data=bytes(8)))
+        time.sleep(0.2)
+        more: list[tuple[Any, int]] = []
+        assert reader.drain(more, 4096, 0) is None
+        assert len(more) == 1 and reader.kernel_dropped == n - len(got)
+    finally:
+        bus.shutdown()
+        tx.shutdown()

@@ -338,10 +338,14 @@ class Daemon(Proc):
             self._notify_cm.__exit__(None, None, None)
 
     def summary(self) -> dict[str, int]:
-        """The counts of the exit line ``stopped: frames received N (class=n ...)``."""
+        """The counts of the exit line ``stopped: frames received N (class=n ...)``, and
+        ``kernel_dropped``."""
         m = re.search(r"stopped: frames received (\d+) \(([^)]*)\)", self.output())
         assert m, f"no summary line in the daemon's output:\n{self.output()}"
         out = {"received": int(m.group(1))}
+        k = re.search(r"dropped by the kernel (\d+);", self.output())
+        assert k, f"no kernel drop count in the summary line:\n{self.output()}"
+        out["kernel_dropped"] = int(k.group(1))
         for kv in m.group(2).split():
             if "=" in kv:
                 k, v = kv.split("=")
