@@ -6,9 +6,12 @@
   python-can Notifier whose Listener decodes with cantools and integrates in Python,
   both fed the same pre-built frames, in the same run, two ways:
   - through a socket, as on socketcan: datagrams of struct can_frame with SO_TIMESTAMPNS
-    (a Unix datagram pair: this kernel has no CAN).  The baseline receives as python-can's
-    SocketcanBus does (select, then ``capture_message``); the daemon as it does on
-    socketcan (``loop.add_reader`` and :class:`candrive.bus.SocketReader`);
+    (a Unix datagram pair: this kernel has no CAN), at 1 kHz, at the rate of a full
+    1 Mbit/s bus, and as fast as a feeder can write.  The baseline receives as python-can's
+    SocketcanBus does (select, then ``capture_message``, a wake-up per frame); the daemon
+    as it does on socketcan (:class:`candrive.bus.SocketReader`, everything queued read
+    just before each tick).  The daemon's figure is given with all its CPU, and less
+    the CPU its ticks take anyway (measured with no feedback, per second);
   - from an in-memory bus without a file descriptor (the daemon's reader-thread
     fallback for the virtual bus), so the virtual bus's per-send deepcopy (~5 µs) is in
     neither.
@@ -20,7 +23,7 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import logging
 import math
 import os
 import select
@@ -44,6 +47,9 @@ from candrive.systemd import SdNotify
 
 CFG_PATH = _common.ROOT / "config" / "diffdrive.yaml"
 N = 200_000
+# How often the measuring code looks whether all frames are in: rarely, since a wake-up
+# costs 0.1-0.3 ms of CPU on a VM like this one, and it is counted in the figures.
+POLL_S = 0.25
 
 
 def frames() -> list[can.Message]:
@@ -153,20 +159,25 @@ def cpu_per_frame() -> tuple[float, float]:
 # ---------------------------------------------------------------- through a socket
 FEEDER = r"""
 import socket, struct, sys, time
-path, n = sys.argv[1], int(sys.argv[2])
+fd, n, gap_ns = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 out, cl, cr = [], 2**31 - 100_000, 2**31 - 100_000
 for k in range(n):
     cl += 40
     cr += 43
     out.append(struct.pack("=IB3xII", 0x100, 8, cl & 0xFFFFFFFF, cr & 0xFFFFFFFF))
-s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-s.connect(path)
+s = socket.socket(fileno=fd)
+try:
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+except OSError:
+    pass
 sys.stdin.readline()
-gap_ns = int(sys.argv[3])
 clock = time.perf_counter_ns
+nxt = clock()
 for d in out:
     s.send(d)
-    nxt = clock() + gap_ns  # at least gap_ns apart, also after a blocked send
+    nxt += gap_ns  # on schedule; after a blocked send, gap_ns from now, not a burst
+    if nxt < clock():
+        nxt = clock() + gap_ns
     while clock() < nxt:
         pass
 """
@@ -174,27 +185,26 @@ for d in out:
 
 class Feeder:
     """Another process writes the frames (as the kernel and the other nodes would) as
-    struct can_frame datagrams into a Unix datagram socket standing in for a raw CAN
-    socket (this kernel has no CAN): the same datagrams, the same SO_TIMESTAMPNS
-    ancillary data.  It blocks when the reader is behind, so frames queue as they do in
-    a socket's receive buffer; its CPU is not this process's.
+    struct can_frame datagrams into one end of a Unix datagram socket pair standing in
+    for a raw CAN socket (this kernel has no CAN): the same datagrams, the same
+    SO_TIMESTAMPNS ancillary data.  A pair's queue holds a few hundred frames, as a raw
+    CAN socket's does; when it is full the feeder blocks (a CAN socket would drop), so
+    no frame is lost either way.  Its CPU is not this process's.
 
-    It writes frames at least ``gap_ns`` apart, also after a blocked send, so kernel
-    timestamps never repeat and every frame is a distinct, plausible pose update.
+    It writes one frame every ``gap_ns``, so kernel timestamps never repeat and every
+    frame is a distinct, plausible pose update.
     """
 
-    def __init__(self, tmp: str, n: int, gap_ns: int) -> None:
-        path = os.path.join(tmp, f"can-{uuid.uuid4().hex[:8]}")
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(path)
+    def __init__(self, n: int, gap_ns: int) -> None:
+        self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        with contextlib.suppress(OSError):  # room to queue (SO_RCVBUFFORCE needs root)
-            self.sock.setsockopt(socket.SOL_SOCKET, 33, 64 << 20)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", FEEDER, path, str(n), str(gap_ns)],
+            [sys.executable, "-c", FEEDER, str(theirs.fileno()), str(n), str(gap_ns)],
             stdin=subprocess.PIPE,
             text=True,
+            pass_fds=(theirs.fileno(),),
         )
+        theirs.close()
 
     def start(self) -> None:
         assert self.proc.stdin is not None
@@ -202,7 +212,7 @@ class Feeder:
         self.proc.stdin.flush()
 
     def close(self) -> None:
-        self.proc.wait(60)
+        self.proc.wait(120)
         self.sock.close()
 
 
@@ -226,11 +236,61 @@ class SocketLikeBus(can.BusABC):
         return self.socket.fileno()
 
 
-def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float]:
-    """Both read the same ``n`` datagrams, at least ``gap_ns`` apart, through a socket."""
-    tmp = tempfile.mkdtemp(prefix="candrive-bench-")
+class SocketDaemon:
+    """The daemon on a :class:`SocketLikeBus`, read as on socketcan (the raw socket)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        import candrive.daemon as dmod
+
+        self.dmod = dmod
+        self.bus = SocketLikeBus(sock)
+        self.real = dmod.open_bus, dmod.raw_can_socket
+
+    def __enter__(self) -> Daemon:
+        self.dmod.open_bus = lambda *a, **k: self.bus  # type: ignore[assignment]
+        self.dmod.raw_can_socket = lambda bus: bus.socket  # the AF_CAN check, for the stand-in
+        return Daemon(
+            load_config(CFG_PATH),
+            interface="socketcan",
+            channel="pair",
+            notifier=SdNotify({}),
+            restore=False,
+        )
+
+    def __exit__(self, *exc: object) -> None:
+        self.dmod.open_bus, self.dmod.raw_can_socket = self.real
+
+
+def idle_cpu_per_s(seconds: float = 3.0) -> float:
+    """The daemon's own CPU per second with no feedback: its ticks, commands and outputs."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+
+    async def run() -> float:
+        with SocketDaemon(b) as d:
+            task = asyncio.create_task(d.run())
+            await asyncio.sleep(0.5)
+            t0, w0 = time.process_time(), time.monotonic()
+            await asyncio.sleep(seconds)
+            rate = (time.process_time() - t0) / (time.monotonic() - w0)
+            d.request_stop()
+            await task
+            return rate
+
+    try:
+        return asyncio.run(run())
+    finally:
+        a.close()
+        b.close()
+
+
+def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float, float, float]:
+    """Both read the same ``n`` datagrams, one every ``gap_ns``, through a socket.
+
+    Returns the baseline's µs per frame, the daemon's (all its CPU), the daemon's less
+    what it spends on its own ticks meanwhile (``idle_cpu_per_s``), and the daemon's
+    mean frames per read."""
     # baseline: Notifier thread → select + capture_message → cantools → Python odometry
-    feeder = Feeder(tmp, n, gap_ns)
+    feeder = Feeder(n, gap_ns)
     bus = SocketLikeBus(feeder.sock)
     base = Baseline()
     seen = [0]
@@ -245,44 +305,48 @@ def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float]:
     notifier = can.Notifier(bus, [Counting()], timeout=0.01)
     feeder.start()
     while seen[0] < n:
-        time.sleep(0.01)
+        time.sleep(POLL_S)
     tb = (time.process_time() - t0) / n * 1e6
     notifier.stop()
     bus.shutdown()
     feeder.close()
 
-    cfg = load_config(CFG_PATH)
-    import candrive.daemon as dmod
+    idle = idle_cpu_per_s()
 
-    async def run() -> float:
-        feeder = Feeder(tmp, n, gap_ns)
-        sb = SocketLikeBus(feeder.sock)
-        real_open, real_raw = dmod.open_bus, dmod.raw_can_socket
-        dmod.open_bus = lambda *a, **k: sb  # type: ignore[assignment]
-        dmod.raw_can_socket = lambda bus: bus.socket  # the AF_CAN check, for the stand-in
+    async def run() -> tuple[float, float, float]:
+        feeder = Feeder(n, gap_ns)
+        reads = [0]
         try:
-            d = Daemon(
-                cfg, interface="socketcan", channel="pair", notifier=SdNotify({}), restore=False
-            )
-            task = asyncio.create_task(d.run())
-            await asyncio.sleep(0.5)
-            t0 = time.process_time()
-            feeder.start()
-            while d.frames_received < n:
-                await asyncio.sleep(0.01)
-            t = (time.process_time() - t0) / n * 1e6
-            d.request_stop()
-            await task
-            assert d.core is not None
-            fc = d.core.ingest.frames.as_dict()
-            assert fc["feedback"] == n, {k: v for k, v in fc.items() if v}
-            return t
+            with SocketDaemon(feeder.sock) as d:
+                real_read = d._read_pending
+
+                def counting_read() -> None:
+                    reads[0] += 1
+                    real_read()
+
+                d._read_pending = counting_read  # type: ignore[method-assign]
+                task = asyncio.create_task(d.run())
+                await asyncio.sleep(0.5)
+                t0, w0 = time.process_time(), time.monotonic()
+                r0 = reads[0]
+                feeder.start()
+                while d.frames_received < n:
+                    await asyncio.sleep(POLL_S)
+                cpu, wall = time.process_time() - t0, time.monotonic() - w0
+                nreads = reads[0] - r0
+                d.request_stop()
+                await task
+                assert d.core is not None
+                fc = d.core.ingest.frames.as_dict()
+                # a frame stamped in the same µs as the one before it is non_monotonic,
+                # by the contract; that happens (rarely) when frames queue at 2 µs
+                assert fc["feedback"] + fc["non_monotonic"] == n, {k: v for k, v in fc.items() if v}
+                return cpu / n * 1e6, (cpu - idle * wall) / n * 1e6, n / max(nreads, 1)
         finally:
-            dmod.open_bus, dmod.raw_can_socket = real_open, real_raw
             feeder.close()
 
-    td = asyncio.run(run())
-    return tb, td
+    td, td_marginal, per_read = asyncio.run(run())
+    return tb, td, td_marginal, per_read
 
 
 def tick_jitter() -> tuple[float, float, int]:
@@ -367,22 +431,51 @@ def startup() -> tuple[float, float]:
     return t_ready, rss
 
 
+def wake_up_cost_us(hz: float = 50.0, seconds: float = 2.0) -> float:
+    """The CPU one bare asyncio sleep/wake-up costs at ``hz``: what the daemon pays per
+    tick whatever it does (the machine's figure, not the daemon's)."""
+
+    async def run() -> float:
+        t0, n = time.process_time(), 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            await asyncio.sleep(1.0 / hz)
+            n += 1
+        return (time.process_time() - t0) / n * 1e6
+
+    return asyncio.run(run())
+
+
 def main() -> None:
+    logging.disable(logging.CRITICAL)  # the daemon's own log lines (stale feedback …)
+    print(
+        f"this machine: one bare asyncio sleep/wake-up at 50 Hz costs {wake_up_cost_us():.0f} µs "
+        "of CPU; the daemon's ticks pay it 50 times a second"
+    )
+    idle = idle_cpu_per_s()
+    print(
+        f"the daemon with no feedback (its ticks, commands and outputs): {idle * 1e3:.1f} ms CPU/s"
+    )
     print(
         "CPU per feedback frame (pre-built frames; this process's CPU time, all threads; "
         "a feeder process writes the socket):"
     )
     print("  through a socket (select/epoll + recvmsg + SO_TIMESTAMPNS, as on socketcan):")
     for n, gap_us, what in (
-        (100_000, 50, "one frame per wake-up; a full 1 Mbit/s bus is ≥ 130 µs"),
-        (200_000, 2, "frames queue behind each other: drained in batches"),
+        (20_000, 1000, "1 kHz feedback"),
+        (50_000, 130, "a full 1 Mbit/s bus of 8-byte frames"),
+        (200_000, 2, "as fast as the feeder writes: frames queue"),
     ):
-        tb, td = cpu_per_frame_socket(n, gap_us * 1000)
-        print(f"   frames ≥ {gap_us} µs apart ({what}):")
+        tb, td, tm, per_read = cpu_per_frame_socket(n, gap_us * 1000)
+        print(f"   one frame every {gap_us} µs ({what}), {n} frames:")
         print(f"    baseline Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
         print(
-            f"    candrive daemon (add_reader → SocketReader → shell → core): {td:6.2f} µs"
-            f"  (baseline/daemon {tb / td:.2f})"
+            f"    candrive daemon (tick reads → SocketReader → shell → core):  {td:6.2f} µs"
+            f"  (baseline/daemon {tb / td:.2f}); {per_read:.1f} frames per read"
+        )
+        print(
+            f"      less its own ticks meanwhile (commands, POSE/VELOCITY/STATUS): {tm:6.2f} µs"
+            f"  (baseline/daemon {tb / tm:.2f})"
         )
     tb, td = cpu_per_frame()
     print("  from an in-memory bus (no file descriptor, no deepcopy):")
