@@ -320,9 +320,9 @@ def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float, float, floa
             with SocketDaemon(feeder.sock) as d:
                 real_read = d._read_pending
 
-                def counting_read() -> None:
+                def counting_read() -> int:
                     reads[0] += 1
-                    real_read()
+                    return real_read()
 
                 d._read_pending = counting_read  # type: ignore[method-assign]
                 task = asyncio.create_task(d.run())

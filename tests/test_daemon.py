@@ -547,9 +547,9 @@ def test_the_raw_socket_is_read_at_the_ticks(
         d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
         real = d._read_pending
 
-        def counted() -> None:
+        def counted() -> int:
             reads.append(time.monotonic())
-            real()
+            return real()
 
         d._read_pending = counted  # type: ignore[method-assign]
         task = asyncio.create_task(d.run())

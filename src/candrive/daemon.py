@@ -199,7 +199,9 @@ class Daemon:
             return
         try:
             if self._reader is not None:
-                self._read_pending()
+                for _ in range(8):  # at most 8 × RAW_READ_LIMIT frames
+                    if self._read_pending() < RAW_READ_LIMIT:
+                        break
             else:
                 for _ in range(RX_INBOX):
                     msg = bus.recv(timeout=0)
@@ -319,7 +321,7 @@ class Daemon:
                 return
             self._handle(msg, time.monotonic())
 
-    def _read_pending(self) -> None:
+    def _read_pending(self) -> int:
         """Every pending frame to the core.  On socketcan (the hot path): read every
         frame queued on the raw socket, without building ``can.Message``, and hand them
         to the core in one go; with a reader thread, what is left in its inbox.
@@ -331,12 +333,13 @@ class Daemon:
         integration; and for deadlines its monotonic receive time is recovered from that
         stamp (see :meth:`~candrive.core.DriveCore.receive_many`).  Frames the kernel
         could not queue are counted (:attr:`kernel_dropped`), never silently lost.
+        Returns the number of frames read from the socket.
         """
         reader = self._reader
         if reader is None:
             if self._inbox:  # the reader thread's frames not yet handed over
                 self._drain(self._inbox)
-            return
+            return 0
         items: list[tuple[RawFrame, int]] = []
         dropped = reader.kernel_dropped
         now = time.monotonic()
@@ -355,6 +358,7 @@ class Daemon:
             )
         if lost is not None:
             self._bus_lost(lost)
+        return len(items)
 
     def _handle_many(
         self, items: list[tuple[RawFrame, int]], now: float, wall_us: int, earliest: float
@@ -569,6 +573,8 @@ class Daemon:
         bus = f"bus {self.interface}/{self.channel} {self.bus_health}"
         if self.bus_health == "absent":
             bus += " (retrying)"
+        if self.kernel_dropped:
+            bus += f", {self.kernel_dropped} frames dropped by the kernel"
         if core is None:
             return f"starting; {bus}"
         return f"{core.status_line(time.monotonic())}; {bus}"
