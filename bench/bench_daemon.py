@@ -9,8 +9,9 @@
     (a Unix datagram pair: this kernel has no CAN), at 1 kHz, at the rate of a full
     1 Mbit/s bus, and as fast as a feeder can write.  The baseline receives as python-can's
     SocketcanBus does (select, then ``capture_message``, a wake-up per frame); the daemon
-    as it does on socketcan (:class:`candrive.bus.SocketReader`, everything queued read
-    just before each tick).  The daemon's figure is given with all its CPU, and less
+    as it does on socketcan (everything queued read just before each tick: with
+    :class:`candrive.bus.SocketReader`, and :class:`candrive.bus.BatchReader`'s recvmmsg
+    beyond 64 frames).  The daemon's figure is given with all its CPU, and less
     the CPU its ticks take anyway (measured with no feedback, per second);
   - from an in-memory bus without a file descriptor (the daemon's reader-thread
     fallback for the virtual bus), so the virtual bus's per-send deepcopy (~5 µs) is in
@@ -470,7 +471,7 @@ def main() -> None:
         print(f"   one frame every {gap_us} µs ({what}), {n} frames:")
         print(f"    baseline Notifier + capture_message + cantools + odometry: {tb:6.2f} µs")
         print(
-            f"    candrive daemon (tick reads → SocketReader → shell → core):  {td:6.2f} µs"
+            f"    candrive daemon (reads at the tick → shell → core):          {td:6.2f} µs"
             f"  (baseline/daemon {tb / td:.2f}); {per_read:.1f} frames per read"
         )
         print(

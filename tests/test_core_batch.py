@@ -7,15 +7,17 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from candrive.bus import RxBatch
 from candrive.codec import Codec
 from candrive.config import load_config
 from candrive.control.goto_pose import Fault
-from candrive.core import BATCH_MIN, DriveCore, received_at
-from candrive.frames import Command, OutFrame, RawFrame
+from candrive.core import BATCH_MIN, VECTOR_MIN, DriveCore, received_at
+from candrive.frames import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, Command, OutFrame, RawFrame
 from tests.conftest import ROOT
 
 CONFIGS = {
@@ -199,3 +201,74 @@ def test_frames_read_at_ticks_keep_the_staleness_deadline(rate_hz: int, wall_ste
         assert b == a
     else:
         assert b - period - 1e-9 <= a <= b + period + 1e-9
+
+
+def as_batch(items: list[tuple[RawFrame, int]], rng: random.Random) -> RxBatch:
+    """Frames as the recvmmsg reader gives them: flag bits in the ID, the length field,
+    the datagram size, and stale bytes (garbage) after each frame's data."""
+    n = len(items)
+    can_id = np.zeros(n, np.uint32)
+    length = np.zeros(n, np.int64)
+    size = np.zeros(n, np.int64)
+    data = np.frombuffer(rng.randbytes(64 * n), np.uint8).reshape(n, 64).copy()
+    t = np.zeros(n, np.int64)
+    for i, (f, ts) in enumerate(items):
+        cid = f.arbitration_id
+        cid |= (CAN_EFF_FLAG if f.is_extended_id else 0) | (
+            CAN_RTR_FLAG if f.is_remote_frame else 0
+        )
+        cid |= CAN_ERR_FLAG if f.is_error_frame else 0
+        can_id[i] = cid
+        length[i] = len(f.data)
+        size[i] = 72 if f.is_fd else 16
+        data[i, : len(f.data)] = np.frombuffer(bytes(f.data), np.uint8)
+        t[i] = ts
+    return RxBatch(can_id, length, size, data, t)
+
+
+def odd_frames(kind: str, seed: int, n: int) -> list[tuple[RawFrame, int]]:
+    """stream() with extended, remote, FD and error frames mixed in."""
+    rng = random.Random(seed)
+    out = []
+    codec = Codec(CONFIGS[kind])
+    fid = min(codec.feedback_ids)
+    for f, t in stream(kind, seed, n):
+        r = rng.random()
+        if r < 0.03:
+            out.append((RawFrame(fid, b"", False, True), t))  # a remote feedback ID
+        elif r < 0.06:
+            out.append((RawFrame(fid, bytes(f.data), True), t))  # an extended collision
+        elif r < 0.08:
+            out.append((RawFrame(fid, bytes(f.data).ljust(12, b"\0"), is_fd=True), t))
+        elif r < 0.09:
+            out.append((RawFrame(0x40, bytes(8), is_error_frame=True), t))
+        out.append((f, t))
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), kind=st.sampled_from(sorted(CONFIGS)))
+def test_receive_batch_equals_receive_per_frame(seed: int, kind: str) -> None:
+    """The arrays path (a long queue read with recvmmsg) gives what ``receive`` gives
+    frame by frame: counters, classes, state, goal exactly; pose to rounding; and the
+    staleness deadline's receive time."""
+    cfg = CONFIGS[kind]
+    frames = odd_frames(kind, seed, 900)
+    one = DriveCore(cfg, Codec(cfg))
+    arr = DriveCore(cfg, Codec(cfg))
+    rng = random.Random(seed)
+    i = 0
+    now = 100.0
+    while i < len(frames):
+        k = rng.choice((1, VECTOR_MIN - 1, VECTOR_MIN, 150, 400))
+        chunk = frames[i : i + k]
+        wall = chunk[-1][1] + 500
+        for f, t in chunk:
+            one.receive(f, t, received_at(t, now, wall, now - 0.02))
+        arr.receive_batch(as_batch(chunk, rng), now, wall_us=wall, earliest=now - 0.02)
+        i += k
+        now += 0.02
+        one.tick(now)
+        arr.tick(now)
+        assert_same(one, arr)
+        assert one._last_fb_now == arr._last_fb_now

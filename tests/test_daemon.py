@@ -587,3 +587,76 @@ def test_the_raw_socket_is_read_at_the_ticks(
     assert stale_at - t_last >= d.core.timeout_s - 0.01
     # the zero command follows at once (no goal here, so every command is zero)
     assert all(bytes(m.data[:4]) == bytes(4) for t, m in bus.sent if m.arbitration_id == 0x200)
+
+
+def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """3000 frames queue at once (a stalled loop, a full bus): the tick reads the first
+    64 with recvmsg and the rest with recvmmsg as arrays, and the next reads go straight
+    to arrays.  Every frame counts, and the pose is what a core fed frame by frame gets."""
+    from candrive.bus import BatchReader
+    from candrive.codec import Codec
+    from candrive.core import DriveCore
+    from candrive.frames import RawFrame
+
+    a, bus = _pair_bus(monkeypatch)
+    a.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
+    cfg = daemon_config(tmp_path)
+    reads: list[int] = []
+    real_read = BatchReader.read
+
+    def counted(self: BatchReader, limit: int, fallback_us: int):  # type: ignore[no-untyped-def]
+        got = real_read(self, limit, fallback_us)
+        reads.append(len(got[0]))
+        return got
+
+    monkeypatch.setattr(BatchReader, "read", counted)
+    seen: list[tuple[RawFrame, int]] = []  # what reached the core, with the kernel's stamps
+    many, batch = DriveCore.receive_many, DriveCore.receive_batch
+
+    def rec_many(self: DriveCore, items, now, **kw):  # type: ignore[no-untyped-def]
+        seen.extend(items)
+        many(self, items, now, **kw)
+
+    def rec_batch(self: DriveCore, b, now, **kw):  # type: ignore[no-untyped-def]
+        seen.extend(b.frames())
+        batch(self, b, now, **kw)
+
+    monkeypatch.setattr(DriveCore, "receive_many", rec_many)
+    monkeypatch.setattr(DriveCore, "receive_batch", rec_batch)
+    n = 3000
+    payloads = [struct.pack("=IB3xii", 0x100, 8, 3 * k, 4 * k + (k % 7)) for k in range(n)]
+
+    async def body() -> dmod.Daemon:
+        d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
+        task = asyncio.create_task(d.run())
+        await asyncio.sleep(0.2)
+        for p in payloads[:2000]:  # no await: all of it queues before the next tick
+            a.send(p)
+        await asyncio.sleep(0.1)
+        for p in payloads[2000:]:
+            a.send(p)
+        await asyncio.sleep(0.1)
+        d.request_stop()
+        await task
+        return d
+
+    d = arun(body())
+    a.close()
+    bus.socket.close()
+    assert d.core is not None
+    counts = d.core.ingest.frames.as_dict()
+    # (frames sent back to back can share a microsecond: those are non_monotonic)
+    assert counts["feedback"] + counts["non_monotonic"] == n == d.frames_received
+    assert counts["feedback"] > n // 2
+    # the first 64 of a burst by recvmsg, the rest as arrays (after an empty read, the
+    # next burst starts with recvmsg again)
+    assert reads[0] == 2000 - 64 and sum(reads) in (n - 64, n - 128), reads
+    assert [bytes(f.data) for f, _ in seen] == [p[8:] for p in payloads]
+    ref = DriveCore(cfg, Codec(cfg))
+    for f, t in seen:
+        ref.receive(f, t, 1.0)
+    assert ref.ingest.frames.as_dict() == counts
+    for x, y in zip(ref.pose, d.core.pose, strict=True):
+        assert x == pytest.approx(y, abs=1e-9)

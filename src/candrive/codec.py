@@ -602,6 +602,47 @@ class Codec:
 
             self._input_handlers[sr.message.frame_id] = (sr.message.length, handle)
 
+    def feedback_batch(self, idm: Any, data: Any, sel: Any) -> tuple[Any, Any, Any]:
+        """Vectorized decode of feedback frames: what :meth:`classify` gives the rows
+        ``sel`` (indices, in order) of ``idm`` (standard IDs, each a feedback ID) and
+        ``data`` ((n, 8) uint8, zero-padded beyond each frame's length).
+
+        Returns ``(p0, p1, bad)`` for those rows: the payload's two fields as arrays
+        (differential: the raw left and right counts, or the side and its raw count when
+        they come in two messages; articulated: the raw speed and the joint angle in
+        rad) and whether the row is out of range (articulated; ``classify`` says
+        ``out_of_range`` there, and gives no payload).
+        """
+        import numpy as np
+
+        sel = np.asarray(sel, dtype=np.int64)
+        ids = idm[sel]
+        n = sel.shape[0]
+        bad = np.zeros(n, bool)
+        if self.kind == DIFFERENTIAL:
+            p0 = np.zeros(n, np.int64)
+            p1 = np.zeros(n, np.int64)
+            if not self.split:
+                fid = self.roles["left_count"].message.frame_id
+                p0[:], p1[:] = self.feedback_decoders[fid].raw_batch(data[sel])
+            else:
+                for side, role in ((0, "left_count"), (1, "right_count")):
+                    fid = self.roles[role].message.frame_id
+                    rows = ids == fid
+                    (p1[rows],) = self.feedback_decoders[fid].raw_batch(data[sel[rows]])
+                    p0[rows] = side
+            return p0, p1, bad
+        sr, jr = self.roles["speed"], self.roles["joint_angle"]
+        dec = self.feedback_decoders[sr.message.frame_id]
+        vals = dec.raw_batch(data[sel])
+        sp = vals[dec.names.index(sr.signal.name)]
+        jraw = vals[dec.names.index(jr.signal.name)]
+        phi = ((jraw * jr.signal.scale + jr.signal.offset) - jr.c) / jr.k
+        bad = ~(np.abs(phi) < HALF_PI)
+        if jr.signal.is_float or sr.signal.is_float:
+            bad |= ~np.isfinite(sp.astype(np.float64))
+        return sp, phi, bad
+
     def _build_input_handlers(self) -> None:
         roles = self.roles
         groups = {

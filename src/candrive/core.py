@@ -22,6 +22,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from candrive.bus import RxBatch
 from candrive.codec import Codec
 from candrive.config import DIFFERENTIAL, Config
 from candrive.control.articulated import ArtParams, FollowPath
@@ -33,6 +36,7 @@ from candrive.frames import (
     FrameClass,
     GoalInput,
     OutFrame,
+    RawFrame,
     SetPoseInput,
 )
 from candrive.ingest import Ingest
@@ -43,6 +47,8 @@ log = logging.getLogger(__name__)
 
 WARNING_HOLD_S = 1.0
 BATCH_MIN = 32  # feedback frames read together that go through the odometry's batch path
+VECTOR_MIN = 64  # datagrams read together that are classified and decoded as arrays
+_COLS8 = np.arange(8)
 
 
 def diff_params(cfg: Config) -> DiffParams:
@@ -129,6 +135,7 @@ class DriveCore:
         self._due: dict[str, float] = {}
         self._stale = False
         self._bus_error = False
+        self._luts: tuple[Any, Any] | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -213,6 +220,93 @@ class DriveCore:
             self.receive(frame, t_us, now)  # classified again: such frames are rare
         if run_t:
             self._feedback_run(run_t, run_p, now, wall_us, earliest)
+
+    def receive_batch(
+        self,
+        batch: RxBatch,
+        now: float,
+        *,
+        wall_us: int | None = None,
+        earliest: float | None = None,
+    ) -> None:
+        """:meth:`receive_many` for datagrams read as arrays (a raw socket's queue read
+        with ``recvmmsg``), with the same result: the feedback frames among them are
+        classified and decoded as arrays, every other frame goes through
+        :meth:`receive` in its place.  Batches under :data:`VECTOR_MIN` frames are
+        turned into frames and passed on as they are."""
+        k = len(batch)
+        if k < VECTOR_MIN:
+            self.receive_many(batch.frames(), now, wall_us=wall_us, earliest=earliest)
+            return
+        ident, eff, rtr, err, fd, n = batch.fields()
+        plain = ~(eff | rtr | err | fd)
+        sid = np.where(plain, ident, 0)  # a standard ID, below 2048
+        fb_lut, need = self._feedback_luts()
+        elig = plain & fb_lut[sid] & (n > 0) & (n >= need[sid])
+        rows = np.flatnonzero(elig)
+        data8 = np.where(n[:, None] > _COLS8, batch.data[:, :8], 0).astype(np.uint8)
+        p0, p1, bad = self.codec.feedback_batch(sid, data8, rows)
+        if bad.any():  # out of range: classify says so, frame by frame
+            elig[rows[bad]] = False
+            keep = ~bad
+            rows, p0, p1 = rows[keep], p0[keep], p1[keep]
+        t = batch.t_us
+        used = 0  # feedback rows handed on so far
+        prev = 0
+        for j in [*np.flatnonzero(~elig).tolist(), k]:
+            if j > prev:  # rows prev..j-1: feedback, the next ones of ``rows``
+                m = j - prev
+                self._feedback_arrays(
+                    t[prev:j], p0[used : used + m], p1[used : used + m], now, wall_us, earliest
+                )
+                used += m
+            if j < k:
+                frame = RawFrame(
+                    int(ident[j]),
+                    batch.data[j, : int(n[j])].tobytes(),
+                    bool(eff[j]),
+                    bool(rtr[j]),
+                    bool(err[j]),
+                    bool(fd[j]),
+                )
+                self.receive(frame, int(t[j]), now)
+            prev = j + 1
+
+    def _feedback_luts(self) -> tuple[Any, Any]:
+        """Per standard ID: is it a feedback message, and the length it needs."""
+        if self._luts is None:
+            fb = np.zeros(2048, bool)
+            need = np.zeros(2048, np.int64)
+            for fid in self.codec.feedback_ids:
+                fb[fid] = True
+                need[fid] = self.codec.db.get_message_by_frame_id(fid).length
+            self._luts = (fb, need)
+        return self._luts
+
+    def _feedback_arrays(
+        self,
+        t_us: Any,
+        p0: Any,
+        p1: Any,
+        now: float,
+        wall_us: int | None,
+        earliest: float | None,
+    ) -> None:
+        """Consecutive decoded feedback frames, as arrays: :meth:`_feedback_run`'s job."""
+        if t_us.shape[0] < BATCH_MIN:
+            self._feedback_run(
+                t_us.tolist(),
+                list(zip(p0.tolist(), p1.tolist(), strict=True)),
+                now,
+                wall_us,
+                earliest,
+            )
+            return
+        _ok, glitches, _nonmono, last_ok = self.ingest.feed_feedback_arrays(t_us, p0, p1)
+        if last_ok >= 0:
+            self._last_fb_now = received_at(int(t_us[last_ok]), now, wall_us, earliest)
+        if glitches:
+            self._warn(Warn.GLITCH, now)
 
     def _feedback_run(
         self,

@@ -38,10 +38,13 @@ from collections import deque
 from typing import Any
 
 import can
+import numpy as np
 
 from candrive import state as state_file
 from candrive.bus import (
     LOST_ERRNOS,
+    BatchReader,
+    RxBatch,
     SocketReader,
     bus_fileno,
     error_frame_health,
@@ -54,8 +57,8 @@ from candrive.bus import (
 )
 from candrive.codec import Codec
 from candrive.config import Config
-from candrive.core import DriveCore
-from candrive.frames import OutFrame, RawFrame
+from candrive.core import VECTOR_MIN, DriveCore
+from candrive.frames import CAN_ERR_FLAG, OutFrame, RawFrame
 from candrive.kinematics import Pose
 from candrive.systemd import SdNotify, Throttle
 
@@ -110,6 +113,8 @@ class Daemon:
         self._soft_filter = not kernel_filtered(self.interface)
         self._filter_ids = self.codec.input_ids
         self._reader: SocketReader | None = None  # the raw socket, read at each tick
+        self._batch: BatchReader | None = None  # the same socket, read with recvmmsg
+        self._big_reads = False  # the last read was large: read the next one at once
         self._inbox: deque[tuple[Any, float]] | None = None  # the reader thread's frames
         self._last_read = 0.0  # monotonic time of the last read of the raw socket
         self._dropped_before = 0  # kernel drops on raw sockets closed since start
@@ -243,6 +248,7 @@ class Daemon:
         if self._reader is not None:
             self._dropped_before += self._reader.kernel_dropped
             self._reader = None
+            self._batch = None
         bus, self.bus = self.bus, None
         if bus is not None:
             with contextlib.suppress(Exception):
@@ -284,6 +290,8 @@ class Daemon:
                     loop.add_reader(fd, self._read_pending)
                 self._last_read = time.monotonic()
                 self._reader = reader
+                self._batch = BatchReader(reader) if BatchReader.available else None
+                self._big_reads = False
             elif fd is not None:
                 loop.add_reader(fd, self._on_readable, bus)
             else:
@@ -326,6 +334,12 @@ class Daemon:
         frame queued on the raw socket, without building ``can.Message``, and hand them
         to the core in one go; with a reader thread, what is left in its inbox.
 
+        The first :data:`~candrive.core.VECTOR_MIN` frames are read with ``recvmsg``
+        (:meth:`SocketReader.drain`); if more are queued (a full bus, a backlog), the
+        rest, and the next read whole, with ``recvmmsg`` as arrays
+        (:class:`~candrive.bus.BatchReader`), which the core classifies and decodes as
+        arrays.  Both give the same frames (``tests/test_bus.py``, ``tests/vcan``).
+
         The tick task calls this before each ``core.tick`` (and every
         :data:`RX_HOLD_MAX_S` when the period is longer), so the frames of a whole period
         cost one wake-up instead of one each.  Nothing is lost by the wait: nothing
@@ -341,13 +355,34 @@ class Daemon:
                 self._drain(self._inbox)
             return 0
         items: list[tuple[RawFrame, int]] = []
-        dropped = reader.kernel_dropped
+        batch: RxBatch | None = None
+        dropped, runts = reader.kernel_dropped, reader.runts
         now = time.monotonic()
         wall_us = round(time.time() * 1e6)
-        lost = reader.drain(items, RAW_READ_LIMIT, wall_us)
+        many = self._batch
+        if many is not None and self._big_reads:  # a full bus or a backlog: all at once
+            batch, lost = many.read(RAW_READ_LIMIT, wall_us)
+        else:
+            lost = reader.drain(items, VECTOR_MIN, wall_us)
+            if lost is None and len(items) == VECTOR_MIN:  # more queued than usual
+                if many is not None:
+                    batch, lost = many.read(RAW_READ_LIMIT - VECTOR_MIN, wall_us)
+                else:
+                    lost = reader.drain(items, RAW_READ_LIMIT - VECTOR_MIN, wall_us)
         earliest, self._last_read = self._last_read, now
         if items:
             self._handle_many(items, now, wall_us, earliest)
+        if batch is not None and len(batch):
+            self._handle_batch(batch, now, wall_us, earliest)
+        n = len(items) + (len(batch) if batch is not None else 0)
+        self._big_reads = n >= VECTOR_MIN
+        if reader.runts > runts:
+            self._throttle(
+                "runts",
+                logging.WARNING,
+                "ignored %d datagrams too short to be CAN frames",
+                reader.runts - runts,
+            )
         if reader.kernel_dropped > dropped:
             self._throttle(
                 "kernel_dropped",
@@ -358,7 +393,22 @@ class Daemon:
             )
         if lost is not None:
             self._bus_lost(lost)
-        return len(items)
+        return n
+
+    def _handle_batch(self, batch: RxBatch, now: float, wall_us: int, earliest: float) -> None:
+        """:meth:`_handle_many` for datagrams read as arrays."""
+        core = self.core
+        assert core is not None
+        errors = np.flatnonzero((batch.can_id.astype(np.int64) & CAN_ERR_FLAG) != 0).tolist()
+        start = 0
+        for i in [*errors, len(batch)]:
+            if i > start:
+                self.frames_received += i - start
+                core.receive_batch(batch.rows(start, i), now, wall_us=wall_us, earliest=earliest)
+            if i < len(batch):
+                ((frame, t_us),) = batch.rows(i, i + 1).frames()
+                self._handle_frame(frame, t_us, now)
+            start = i + 1
 
     def _handle_many(
         self, items: list[tuple[RawFrame, int]], now: float, wall_us: int, earliest: float

@@ -134,13 +134,20 @@ class Ingest:
         odometry's batch path, which gives what :meth:`feed` gives frame by frame.
         Returns the counts (ok, glitch, non_monotonic) and the index of the last
         accepted frame (−1 if none)."""
-        a = [p[0] for p in payloads]
-        b = [p[1] for p in payloads]
+        return self.feed_feedback_arrays(t_us, [p[0] for p in payloads], [p[1] for p in payloads])
+
+    def feed_feedback_arrays(
+        self, t_us: Sequence[int] | Any, p0: Sequence[Any] | Any, p1: Sequence[Any] | Any
+    ) -> tuple[int, int, int, int]:
+        """:meth:`feed_feedback_run` with the payloads' two fields as sequences or arrays
+        (as :meth:`~candrive.codec.Codec.feedback_batch` gives them)."""
         odo = self.odometry
         if isinstance(odo, DiffOdometry):
-            res = odo.feed_split_batch(a, t_us, b) if self._split else odo.feed_batch(t_us, a, b)
+            res = (
+                odo.feed_split_batch(p0, t_us, p1) if self._split else odo.feed_batch(t_us, p0, p1)
+            )
         else:
-            res = odo.feed_batch(t_us, a, b)
+            res = odo.feed_batch(t_us, p0, p1)
         ok, ng, nn = self.frames.add_batch(res)
         last = -1
         if ok:

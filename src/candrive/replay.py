@@ -44,7 +44,6 @@ from candrive.plotting import pyplot, save_xy
 
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
 PLOT_POINTS = 20_000
-HALF_PI = 0.5 * math.pi
 
 
 class IntervalStats:
@@ -374,7 +373,6 @@ class Replayer:
         need_len = self._len_lut()[np.where(ext, 0, idm & 0x7FF)]
         assign(dlc < need_len, FrameClass.WRONG_DLC)
         undecided = cls < 0
-        fb_ids = sorted(codec.feedback_ids)
         is_fb = undecided & self._fb_lut()[np.where(ext, 0, idm & 0x7FF)]
         # command inputs (and slow lines) are per-frame events at their place in the stream
         is_event = undecided & ~is_fb
@@ -382,37 +380,12 @@ class Replayer:
         fb_idx = np.flatnonzero(is_fb)
         odo = ing.odometry
         diff = self.cfg.robot.kind == DIFFERENTIAL
-        dec_vals: dict[int, list[Any]] = {}
-        for fid in fb_ids:
-            sel = fb_idx[idm[fb_idx] == fid]
-            dec_vals[fid] = [sel, *codec.feedback_decoders[fid].raw_batch(data[sel])]
-        if not diff:
-            fid = fb_ids[0]
-            sel, sp, jr = dec_vals[fid]
-            r = codec.roles["joint_angle"]
-            phi = ((jr * r.signal.scale + r.signal.offset) - r.c) / r.k
-            bad = ~(np.abs(phi) < HALF_PI)
-            if r.signal.is_float or codec.roles["speed"].signal.is_float:
-                bad |= ~np.isfinite(sp.astype(np.float64))
-            cls[sel[bad]] = code[FrameClass.OUT_OF_RANGE]
-            is_fb[sel[bad]] = False
-            phi_full = np.zeros(m)
-            phi_full[sel] = phi
-            sp_full = np.zeros(m, sp.dtype)
-            sp_full[sel] = sp
-        else:
-            raw_l = np.zeros(m, np.int64)
-            raw_r = np.zeros(m, np.int64)
-            side = np.zeros(m, np.int64)
-            if not codec.split:
-                sel, a, b = dec_vals[fb_ids[0]]
-                raw_l[sel], raw_r[sel] = a, b
-            else:
-                for s, role in ((0, "left_count"), (1, "right_count")):
-                    fid = codec.roles[role].message.frame_id
-                    sel, v = dec_vals[fid]
-                    raw_l[sel] = v
-                    side[sel] = s
+        p0s, p1s, bad = codec.feedback_batch(idm, data, fb_idx)
+        cls[fb_idx[bad]] = code[FrameClass.OUT_OF_RANGE]
+        is_fb[fb_idx[bad]] = False
+        p0 = np.zeros(m, p0s.dtype)
+        p1 = np.zeros(m, p1s.dtype)
+        p0[fb_idx], p1[fb_idx] = p0s, p1s
         # interleave: vector lines (by chunk line index) and slow lines, in line order
         slow = pc.slow_lines
         ev_lines = np.concatenate((li[is_event], slow))
@@ -430,12 +403,12 @@ class Replayer:
                 if diff:
                     assert isinstance(odo, DiffOdometry)
                     if codec.split:
-                        res = odo.feed_split_batch(side[seg], t[seg], raw_l[seg])
+                        res = odo.feed_split_batch(p0[seg], t[seg], p1[seg])
                     else:
-                        res = odo.feed_batch(t[seg], raw_l[seg], raw_r[seg])
+                        res = odo.feed_batch(t[seg], p0[seg], p1[seg])
                 else:
                     assert isinstance(odo, ArticulatedOdometry)
-                    res = odo.feed_batch(t[seg], sp_full[seg], phi_full[seg])
+                    res = odo.feed_batch(t[seg], p0[seg], p1[seg])
                 frames.add_batch(res)
                 self.sink.rows(res.t_us, res.x, res.y, res.theta)
                 prev = hi

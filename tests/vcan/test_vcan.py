@@ -385,14 +385,16 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
     what python-can's bus.recv() gives, frame for frame (IDs, flags, data, timestamp)."""
     import can
 
-    from candrive.bus import SocketReader
+    from candrive.bus import BatchReader, SocketReader
 
     theirs_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     ours_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     drain_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
+    batch_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     try:
         reader = SocketReader(ours_bus.socket)
         drainer = SocketReader(drain_bus.socket)  # what the daemon's tick does
+        batcher = BatchReader(SocketReader(batch_bus.socket))  # ... on a long queue
         sent = [
             "100#0102030405060708",
             "7FF#",
@@ -409,6 +411,10 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
             assert drainer.drain(drained, 4096, 0) is None
             time.sleep(0.01)
         assert len(drained) == len(sent)
+        rows, error = batcher.read(4096, 0)
+        assert error is None
+        # the kernel stamps a frame once: every socket sees the same microsecond
+        assert rows.frames() == drained
         for k in range(len(sent)):
             theirs = theirs_bus.recv(timeout=10)
             got = None
@@ -431,6 +437,7 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
         theirs_bus.shutdown()
         ours_bus.shutdown()
         drain_bus.shutdown()
+        batch_bus.shutdown()
 
 
 def test_frames_the_kernel_drops_are_counted() -> None:
@@ -442,7 +449,7 @@ def test_frames_the_kernel_drops_are_counted() -> None:
 
     import can
 
-    from candrive.bus import SocketReader
+    from candrive.bus import BatchReader, SocketReader
 
     bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
     tx = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True)
@@ -462,9 +469,10 @@ def test_frames_the_kernel_drops_are_counted() -> None:
         assert reader.kernel_dropped == 0
         tx.send(can.Message(arbitration_id=0x100, data=bytes(8)))
         time.sleep(0.2)
-        more: list[tuple[Any, int]] = []
-        assert reader.drain(more, 4096, 0) is None
+        more, error = BatchReader(reader).read(4096, 0)  # the recvmmsg path parses it too
+        assert error is None
         assert len(more) == 1 and reader.kernel_dropped == n - len(got)
+        assert more.frames()[0][1] > got[-1][1]  # its stamp, parsed beside the count
     finally:
         bus.shutdown()
         tx.shutdown()
