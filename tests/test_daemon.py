@@ -660,3 +660,55 @@ def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
     assert ref.ingest.frames.as_dict() == counts
     for x, y in zip(ref.pose, d.core.pose, strict=True):
         assert x == pytest.approx(y, abs=1e-9)
+
+
+def test_without_kernel_timestamps_frames_are_read_as_they_come(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """If the kernel gave no receive timestamps, frames waiting for the tick would lose
+    their times; the daemon then reads each frame as it arrives (``loop.add_reader``)
+    and stamps it with the wall clock.  Every frame counts, the pose integrates, and the
+    reads follow the frames, not the ticks."""
+    from candrive.bus import SocketReader
+
+    a, bus = _pair_bus(monkeypatch)
+    bus.socket.setsockopt(socket.SOL_SOCKET, 35, 0)  # no SO_TIMESTAMPNS on this socket
+    real_init = SocketReader.__init__
+
+    def unstamped(self: SocketReader, sock: socket.socket) -> None:
+        real_init(self, sock)
+        sock.setsockopt(socket.SOL_SOCKET, 35, 0)
+        self.timestamped = False  # as when the kernel refuses the option
+
+    monkeypatch.setattr(SocketReader, "__init__", unstamped)
+    cfg = daemon_config(tmp_path)
+    reads: list[int] = []
+
+    async def body() -> dmod.Daemon:
+        d = dmod.Daemon(cfg, interface="socketcan", notifier=SdNotify({}), restore=False)
+        real = d._read_pending
+
+        def counted() -> int:
+            n = real()
+            reads.append(n)
+            return n
+
+        d._read_pending = counted  # type: ignore[method-assign]
+        task = asyncio.create_task(d.run())
+        await asyncio.sleep(0.2)
+        for k in range(100):  # 500 Hz for 0.2 s
+            a.send(struct.pack("=IB3xii", 0x100, 8, 3 * k, 4 * k))
+            await asyncio.sleep(0.002)
+        await asyncio.sleep(0.1)
+        d.request_stop()
+        await task
+        return d
+
+    d = arun(body())
+    a.close()
+    bus.socket.close()
+    assert d.core is not None
+    assert d.core.ingest.frames["feedback"] == 100
+    assert d.core.pose.x > 0.0
+    # read on arrival: most reads found one frame (at the ticks alone, they would be 10)
+    assert sum(1 for n in reads if n == 1) >= 60, reads
