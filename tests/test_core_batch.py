@@ -12,12 +12,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.bus import RxBatch
 from candrive.codec import Codec
 from candrive.config import load_config
 from candrive.control.goto_pose import Fault
 from candrive.core import BATCH_MIN, VECTOR_MIN, DriveCore, received_at
-from candrive.frames import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, Command, OutFrame, RawFrame
+from candrive.frames import (
+    CAN_EFF_FLAG,
+    CAN_ERR_FLAG,
+    CAN_RTR_FLAG,
+    Command,
+    OutFrame,
+    RawFrame,
+    RxBatch,
+)
 from tests.conftest import ROOT
 
 CONFIGS = {

@@ -15,20 +15,21 @@ import logging
 import os
 import socket
 import struct
-from dataclasses import dataclass
 from typing import Any
 
 import can
 import numpy as np
-import numpy.typing as npt
 
 from candrive.frames import (
     CAN_EFF_FLAG,
     CAN_EFF_MASK,
     CAN_ERR_FLAG,
     CAN_RTR_FLAG,
+    CANFD_MTU,
+    FD_LENGTHS,
     OutFrame,
     RawFrame,
+    RxBatch,
 )
 
 log = logging.getLogger(__name__)
@@ -133,7 +134,6 @@ def os_errno(exc: BaseException) -> int | None:
 
 
 # ---------------------------------------------------------------- the socketcan hot path
-CANFD_MTU = 72
 _HEAD = struct.Struct("=IB")  # struct can_frame: can_id, len (then pad, res0, len8_dlc)
 _HEAD_SIZE = 8  # can_id, len, pad, res0, len8_dlc: a shorter datagram is no CAN frame
 _TIMESPEC = struct.Struct("@ll")  # SO_TIMESTAMPNS: tv_sec, tv_nsec
@@ -141,7 +141,7 @@ _U32 = struct.Struct("=I")  # SO_RXQ_OVFL: the socket's drop count
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _FLAGS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
-_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+_FD_LENGTHS = FD_LENGTHS
 _ANC_SIZE = (
     socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_U32.size)
     if hasattr(socket, "CMSG_SPACE")
@@ -367,79 +367,6 @@ def _recvmmsg() -> Any:
 
 
 _RECVMMSG = _recvmmsg()
-
-
-@dataclass(slots=True)
-class RxBatch:
-    """Datagrams read from a raw CAN socket, as arrays, one row per datagram in order.
-
-    ``can_id`` keeps the flag bits; ``length`` is the frame's ``len`` field and ``size``
-    the datagram's size (16 for a CAN frame, 72 for CAN FD); ``data`` is (n, 64) and
-    meaningful up to each frame's length; ``t_us`` the kernel's receive time.
-    :func:`frames_of` turns rows into frames exactly as :func:`parse_can_frame` does.
-    """
-
-    can_id: npt.NDArray[np.uint32]
-    length: npt.NDArray[np.int64]
-    size: npt.NDArray[np.int64]
-    data: npt.NDArray[np.uint8]
-    t_us: npt.NDArray[np.int64]
-
-    def __len__(self) -> int:
-        return int(self.t_us.shape[0])
-
-    def rows(self, lo: int, hi: int) -> RxBatch:
-        return RxBatch(
-            self.can_id[lo:hi],
-            self.length[lo:hi],
-            self.size[lo:hi],
-            self.data[lo:hi],
-            self.t_us[lo:hi],
-        )
-
-    def fields(self) -> tuple[Any, ...]:
-        """Per row: (id, extended, remote, error, fd, data length), as parse_can_frame
-        derives them (the ID masked, a length beyond 8 rounded up to a CAN FD length and
-        cut to what the datagram holds, no data for a remote frame)."""
-        cid = self.can_id.astype(np.int64)
-        eff = (cid & CAN_EFF_FLAG) != 0
-        rtr = (cid & CAN_RTR_FLAG) != 0
-        err = (cid & CAN_ERR_FLAG) != 0
-        fd = self.size == CANFD_MTU
-        ident = np.where(eff, cid & CAN_EFF_MASK, cid & 0x7FF)
-        n = _FD_ROUND[np.minimum(self.length, 255)]
-        n = np.where(rtr, 0, np.clip(np.minimum(n, self.size - 8), 0, None))
-        return ident, eff, rtr, err, fd, n
-
-    def frames(self) -> list[tuple[RawFrame, int]]:
-        """Every row as ``(frame, t_us)``, the frames equal to :func:`parse_can_frame`'s."""
-        ident, eff, rtr, err, fd, n = self.fields()
-        out: list[tuple[RawFrame, int]] = []
-        make = tuple.__new__
-        data = self.data
-        for i, (a, e, r, x, f, k, t) in enumerate(
-            zip(
-                ident.tolist(),
-                eff.tolist(),
-                rtr.tolist(),
-                err.tolist(),
-                fd.tolist(),
-                n.tolist(),
-                self.t_us.tolist(),
-                strict=True,
-            )
-        ):
-            out.append((make(RawFrame, (a, data[i, :k].tobytes(), e, r, x, f)), t))
-        return out
-
-
-_FD_ROUND = np.array(
-    [
-        n if n <= 8 or n in _FD_LENGTHS else min((k for k in _FD_LENGTHS if k >= n), default=64)
-        for n in range(256)
-    ],
-    np.int64,
-)
 
 
 class BatchReader:

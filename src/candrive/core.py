@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from candrive.bus import RxBatch
 from candrive.codec import Codec
 from candrive.config import DIFFERENTIAL, Config
 from candrive.control.articulated import ArtParams, FollowPath
@@ -37,6 +36,7 @@ from candrive.frames import (
     GoalInput,
     OutFrame,
     RawFrame,
+    RxBatch,
     SetPoseInput,
 )
 from candrive.ingest import Ingest

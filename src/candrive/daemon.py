@@ -44,7 +44,6 @@ from candrive import state as state_file
 from candrive.bus import (
     LOST_ERRNOS,
     BatchReader,
-    RxBatch,
     SocketReader,
     bus_fileno,
     error_frame_health,
@@ -58,7 +57,7 @@ from candrive.bus import (
 from candrive.codec import Codec
 from candrive.config import Config
 from candrive.core import VECTOR_MIN, DriveCore
-from candrive.frames import CAN_ERR_FLAG, OutFrame, RawFrame
+from candrive.frames import CAN_ERR_FLAG, OutFrame, RawFrame, RxBatch
 from candrive.kinematics import Pose
 from candrive.systemd import SdNotify, Throttle
 
