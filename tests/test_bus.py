@@ -82,30 +82,28 @@ def test_socket_reader_is_non_blocking_and_drains_in_order() -> None:
     a, b = _pair()
     try:
         r = SocketReader(b)
-        assert r.recv() is None  # nothing queued: returns at once
+        got: list[tuple[object, int]] = []
+        assert r.drain(got, 10, 0) is None and got == []  # nothing queued: returns at once
         for k in range(5):
             a.send(struct.pack("=IB3x", 0x100 + k, 1) + bytes([k]).ljust(8, b"\0"))
-        got = []
-        while (x := r.recv()) is not None:
-            got.append(x[0])
-        assert [f.arbitration_id for f in got] == [0x100 + k for k in range(5)]
-        assert [bytes(f.data) for f in got] == [bytes([k]) for k in range(5)]
+        assert r.drain(got, 3, 0) is None and len(got) == 3  # the limit holds
+        assert r.drain(got, 10, 0) is None
+        frames = [f for f, _ in got]
+        assert [f.arbitration_id for f in frames] == [0x100 + k for k in range(5)]  # type: ignore[attr-defined]
+        assert [bytes(f.data) for f in frames] == [bytes([k]) for k in range(5)]  # type: ignore[attr-defined]
     finally:
         a.close()
         b.close()
 
 
-def test_socket_reader_raises_when_the_socket_is_gone() -> None:
+def test_socket_reader_reports_the_socket_gone() -> None:
     a, b = _pair()
     r = SocketReader(b)
     a.close()
     b.close()
-    try:
-        r.recv()
-    except OSError:
-        pass
-    else:  # pragma: no cover - the assertion message is the point
-        raise AssertionError("a closed socket must raise, so the daemon re-opens the bus")
+    got: list[tuple[object, int]] = []
+    # the error that ended the drain, so the daemon re-opens the bus
+    assert isinstance(r.drain(got, 10, 0), OSError) and got == []
 
 
 def _datagram(ident: int, eff: bool, rtr: bool, err: bool, fd: bool, data: bytes, n: int) -> bytes:

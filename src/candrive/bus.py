@@ -188,27 +188,6 @@ class SocketReader:
         except OSError:
             self.rcvbuf_bytes = 0
 
-    def recv(self) -> tuple[RawFrame, float | None] | None:
-        """The next frame and its kernel timestamp (s; None if the kernel gave none),
-        or None when no frame is queued.
-
-        Raises OSError when the interface is down or gone (ENETDOWN, ENODEV).
-        """
-        while True:
-            try:
-                cf, anc, _flags, _addr = self.sock.recvmsg(
-                    CANFD_MTU, _ANC_SIZE, socket.MSG_DONTWAIT
-                )
-            except BlockingIOError:
-                return None
-            if len(cf) >= _HEAD_SIZE:
-                break
-            self.runts += 1
-        frame, ts, dropped = _parse(cf, anc)
-        if dropped > self.kernel_dropped:
-            self.kernel_dropped = dropped
-        return frame, ts
-
     def drain(
         self, out: list[tuple[RawFrame, int]], limit: int, fallback_us: int
     ) -> OSError | None:

@@ -388,11 +388,9 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
     from candrive.bus import BatchReader, SocketReader
 
     theirs_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
-    ours_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     drain_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     batch_bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, fd=True)
     try:
-        reader = SocketReader(ours_bus.socket)
         drainer = SocketReader(drain_bus.socket)  # what the daemon's tick does
         batcher = BatchReader(SocketReader(batch_bus.socket))  # ... on a long queue
         sent = [
@@ -415,14 +413,9 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
         assert error is None
         # the kernel stamps a frame once: every socket sees the same microsecond
         assert rows.frames() == drained
-        for k in range(len(sent)):
+        for ours, t_us in drained:
             theirs = theirs_bus.recv(timeout=10)
-            got = None
-            deadline = time.time() + 10
-            while got is None and time.time() < deadline:
-                got = reader.recv()
-            assert theirs is not None and got is not None
-            ours, ts = got
+            assert theirs is not None
             assert (ours.arbitration_id, ours.is_extended_id, ours.is_remote_frame) == (
                 theirs.arbitration_id,
                 theirs.is_extended_id,
@@ -430,12 +423,11 @@ def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
             )
             assert (ours.is_error_frame, ours.is_fd) == (theirs.is_error_frame, theirs.is_fd)
             assert bytes(ours.data) == bytes(theirs.data)
-            assert ts is not None and round(ts * 1e6) == round(theirs.timestamp * 1e6)
-            assert drained[k] == (ours, round(ts * 1e6))
-        assert reader.recv() is None
+            assert t_us == round(theirs.timestamp * 1e6)
+        rest: list[tuple[Any, int]] = []
+        assert drainer.drain(rest, 4096, 0) is None and rest == []
     finally:
         theirs_bus.shutdown()
-        ours_bus.shutdown()
         drain_bus.shutdown()
         batch_bus.shutdown()
 
