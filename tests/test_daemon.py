@@ -10,6 +10,7 @@ import socket
 import struct
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -488,24 +489,28 @@ class PairBus(can.BusABC):
         self.sent.append((time.monotonic(), msg))
 
 
-def _pair_bus(monkeypatch: pytest.MonkeyPatch) -> tuple[socket.socket, PairBus]:
-    """(the writing end, the bus the daemon opens), the daemon reading as on socketcan."""
+@pytest.fixture
+def pair(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[socket.socket, PairBus]]:
+    """(the writing end, the bus the daemon opens), the daemon reading as on socketcan;
+    both ends closed afterwards."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     a.setblocking(False)
     b.setsockopt(socket.SOL_SOCKET, 35, 1)  # SO_TIMESTAMPNS
     bus = PairBus(b)
     monkeypatch.setattr(dmod, "open_bus", lambda *a, **k: bus)
     monkeypatch.setattr(dmod, "raw_can_socket", lambda bus: bus.socket)
-    return a, bus
+    yield a, bus
+    a.close()
+    b.close()
 
 
 def test_frames_queued_at_stop_go_into_the_persisted_pose(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, pair: tuple[socket.socket, PairBus]
 ) -> None:
     """SIGTERM while frames wait in the socket: they are read (after the zero commands)
     before the pose is persisted.  A Unix datagram pair stands in for the raw CAN socket
     (this kernel has none; the vcan tier runs the real one)."""
-    a, bus = _pair_bus(monkeypatch)
+    a, _bus = pair
     cfg = daemon_config(tmp_path)
 
     async def body() -> dmod.Daemon:
@@ -521,8 +526,6 @@ def test_frames_queued_at_stop_go_into_the_persisted_pose(
         return d
 
     d = arun(body())
-    a.close()
-    bus.socket.close()
     assert d.core is not None and d.core.ingest.frames["feedback"] == 8
     saved = json.loads(cfg.state.file.read_text())
     assert saved["counts"] == [700, 770]
@@ -531,14 +534,16 @@ def test_frames_queued_at_stop_go_into_the_persisted_pose(
 
 @pytest.mark.parametrize("rate_hz", [50.0, 10.0])
 def test_the_raw_socket_is_read_at_the_ticks(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, rate_hz: float
+    tmp_path: Path,
+    rate_hz: float,
+    pair: tuple[socket.socket, PairBus],
 ) -> None:
     """On socketcan the daemon reads the socket just before each tick (every 20 ms at
     most, when the command period is longer), not once per frame.  200 Hz feedback
     arrives; every frame is counted, the reads follow the ticks, and when the feedback
     stops, stale feedback is declared by the deadline (from the last frame's receipt) plus
     two periods, as with a read per frame."""
-    a, bus = _pair_bus(monkeypatch)
+    a, bus = pair
     cfg = daemon_config(tmp_path, command_rate_hz=rate_hz)
     period = 1.0 / rate_hz
     reads: list[float] = []
@@ -575,8 +580,6 @@ def test_the_raw_socket_is_read_at_the_ticks(
         return d, t_last, stale_at
 
     d, t_last, stale_at = arun(body())
-    a.close()
-    bus.socket.close()
     assert d.core is not None
     spans = [r for r in reads if r < t_last]
     rate = (len(spans) - 1) / (spans[-1] - spans[0])
@@ -590,7 +593,7 @@ def test_the_raw_socket_is_read_at_the_ticks(
 
 
 def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, pair: tuple[socket.socket, PairBus]
 ) -> None:
     """3000 frames queue at once (a stalled loop, a full bus): the tick reads the first
     64 with recvmsg and the rest with recvmmsg as arrays, and the next reads go straight
@@ -600,7 +603,7 @@ def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
     from candrive.core import DriveCore
     from candrive.frames import RawFrame
 
-    a, bus = _pair_bus(monkeypatch)
+    a, _bus = pair
     a.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
     cfg = daemon_config(tmp_path)
     reads: list[int] = []
@@ -643,8 +646,6 @@ def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
         return d
 
     d = arun(body())
-    a.close()
-    bus.socket.close()
     assert d.core is not None
     counts = d.core.ingest.frames.as_dict()
     # (frames sent back to back can share a microsecond: those are non_monotonic)
@@ -663,7 +664,7 @@ def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
 
 
 def test_without_kernel_timestamps_frames_are_read_as_they_come(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, pair: tuple[socket.socket, PairBus]
 ) -> None:
     """If the kernel gave no receive timestamps, frames waiting for the tick would lose
     their times; the daemon then reads each frame as it arrives (``loop.add_reader``)
@@ -671,7 +672,7 @@ def test_without_kernel_timestamps_frames_are_read_as_they_come(
     reads follow the frames, not the ticks."""
     from candrive.bus import SocketReader
 
-    a, bus = _pair_bus(monkeypatch)
+    a, bus = pair
     bus.socket.setsockopt(socket.SOL_SOCKET, 35, 0)  # no SO_TIMESTAMPNS on this socket
     real_init = SocketReader.__init__
 
@@ -705,8 +706,6 @@ def test_without_kernel_timestamps_frames_are_read_as_they_come(
         return d
 
     d = arun(body())
-    a.close()
-    bus.socket.close()
     assert d.core is not None
     assert d.core.ingest.frames["feedback"] == 100
     assert d.core.pose.x > 0.0
