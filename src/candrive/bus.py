@@ -38,22 +38,32 @@ LOST_ERRNOS = {errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF}
 NOBUFS_ERRNOS = {errno.ENOBUFS, errno.EAGAIN}
 
 
-def input_filters(ids: frozenset[int]) -> list[dict[str, Any]]:
+Masked = frozenset[tuple[int, int]]  # extended-frame filters: (can_id, can_mask)
+
+
+def input_filters(ids: frozenset[int], masked: Masked = frozenset()) -> list[dict[str, Any]]:
     """Receive filters: our IDs (inputs, and outputs so that another node sending them
     is noticed) as standard frames, and as extended frames with the same 29-bit value (so
-    that such collisions are counted, not silently lost)."""
+    that such collisions are counted, not silently lost); and ``masked`` extended-frame
+    filters (J1939 messages at any priority, ``docs/protocol.md``, "SAE J1939")."""
     out: list[dict[str, Any]] = []
     for i in sorted(ids):
         if i <= 0x7FF:  # a 29-bit value above it has no standard twin
             out.append({"can_id": i, "can_mask": 0x7FF, "extended": False})
         out.append({"can_id": i, "can_mask": 0x1FFFFFFF, "extended": True})
+    for can_id, mask in sorted(masked):
+        out.append({"can_id": can_id, "can_mask": mask, "extended": True})
     return out
 
 
-def passes_filters(msg: can.Message, ids: frozenset[int]) -> bool:
+def passes_filters(msg: can.Message, ids: frozenset[int], masked: Masked = frozenset()) -> bool:
     """The same filters in software; error frames always pass (as in the kernel, where
     they have a filter of their own)."""
-    return bool(msg.is_error_frame) or msg.arbitration_id in ids
+    if msg.is_error_frame or msg.arbitration_id in ids:
+        return True
+    return bool(msg.is_extended_id) and any(
+        msg.arbitration_id & mask == can_id for can_id, mask in masked
+    )
 
 
 def open_bus(
@@ -62,6 +72,7 @@ def open_bus(
     *,
     bitrate: int | None = None,
     filter_ids: frozenset[int] | None = None,
+    filter_masks: Masked = frozenset(),
 ) -> Any:
     """Open a python-can bus, ignoring any user config.
 
@@ -73,7 +84,7 @@ def open_bus(
     if bitrate is not None:
         kwargs["bitrate"] = bitrate
     if filter_ids is not None and interface == "socketcan":
-        kwargs["can_filters"] = input_filters(filter_ids)
+        kwargs["can_filters"] = input_filters(filter_ids, filter_masks)
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
     return can.Bus(**kwargs)

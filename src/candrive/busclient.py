@@ -67,35 +67,41 @@ class OutputDecoder:
         kind = codec.kind
         roles = [r for g in GROUPS.values() for r in g]
         roles += list(kind.feedback_roles) + list(kind.command_roles)
-        by_id: dict[int, list[str]] = {}
+        # by the table key of their message: the ID and IDE flag, or a J1939 message's
+        # PGN and SA (any priority), as the daemon matches them
+        ids = codec.ids
+        by_key: dict[int, list[str]] = {}
         for r in roles:
             role = codec.roles.get(r)
             if role is None:
                 continue
-            by_id.setdefault(role.message.frame_id, []).append(r)
+            m = role.message
+            by_key.setdefault(ids.key_of(m.frame_id, m.is_extended_frame), []).append(r)
         self._decoders: dict[int, tuple[int, FastDecoder, list[str]]] = {}
-        for fid, names in by_id.items():
+        for key, names in by_key.items():
             msg = codec.roles[names[0]].message
             dec = FastDecoder(msg, [codec.roles[n].signal.name for n in names])
-            self._decoders[fid] = (msg.length, dec, names)
-        self.group_ids = {
-            g: frozenset(codec.roles[r].message.frame_id for r in rs if r in codec.roles)
-            for g, rs in GROUPS.items()
-        }
-        self.feedback_ids = frozenset(
-            codec.roles[r].message.frame_id for r in kind.feedback_roles if r in codec.roles
-        )
-        self.command_ids = frozenset(codec.command_ids)
+            self._decoders[key] = (msg.length, dec, names)
+
+        def keys(names: tuple[str, ...]) -> frozenset[int]:
+            ms = [codec.roles[r].message for r in names if r in codec.roles]
+            return frozenset(ids.key_of(m.frame_id, m.is_extended_frame) for m in ms)
+
+        self.group_ids = {g: keys(rs) for g, rs in GROUPS.items()}
+        self.feedback_ids = keys(kind.feedback_roles)
+        self.command_ids = keys(kind.command_roles)
         self._hold_raw = kind.hold_raw
+
+    def key(self, arbitration_id: int, is_extended_id: bool) -> int:
+        """A frame's table key (the keys of ``group_ids``, ``feedback_ids``, ...)."""
+        return self.codec.ids.match(arbitration_id, is_extended_id)
 
     def decode(
         self, arbitration_id: int, data: bytes, is_extended_id: bool = False
     ) -> dict[str, float | None] | None:
         """The values a frame carries, in candrive's units; None when it is not ours or
         too short.  Counter roles stay raw integers; a HOLD joint command reads None."""
-        if is_extended_id:
-            return None
-        entry = self._decoders.get(arbitration_id)
+        entry = self._decoders.get(self.key(arbitration_id, is_extended_id))
         if entry is None or len(data) < entry[0]:
             return None
         _, dec, names = entry
@@ -151,15 +157,16 @@ class Telemetry:
         self.frames += 1
         self.values.update(vals)
         d = self.decoder
+        key = d.key(arbitration_id, extended)
         group = ""
         for g, ids in d.group_ids.items():
-            if arbitration_id in ids:
+            if key in ids:
                 group = g
                 break
         else:
-            if arbitration_id in d.feedback_ids:
+            if key in d.feedback_ids:
                 group = "feedback"
-            elif arbitration_id in d.command_ids:
+            elif key in d.command_ids:
                 group = "command"
         if group:
             self.seen[group] = now

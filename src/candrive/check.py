@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TextIO
 
+from candrive.codec import j1939
 from candrive.codec.codec import Codec
 from candrive.codec.rolemap import Role
 from candrive.config import Config
@@ -68,8 +69,11 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
         f"{cfg.control.command_rate_hz:g} Hz\n\n"
     )
     several = len(cfg.can.dbc) > 1  # then each role's file is shown
+    if rm.j1939_address is not None:
+        src_a = "can.j1939.address" if cfg.can.j1939.address is not None else "the DBC's IDs"
+        w(f"j1939    our source address 0x{rm.j1939_address:02X} ({src_a})\n\n")
     rows: list[tuple[str, ...]] = [
-        ("role", "dir", "message", "id", "signal", "bits", "conversion", "cycle")
+        ("role", "dir", "message", "id", "j1939", "fd", "signal", "bits", "conversion", "cycle")
     ]
     if several:
         rows[0] += ("file",)
@@ -83,15 +87,18 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
         for n in names:
             r = rm.get(n)
             if r is None:
-                rows.append((n, "-", "(none)", "", "", "", "", "") + (("",) if several else ()))
+                rows.append((n, "-", "(none)", *[""] * 7) + (("",) if several else ()))
                 continue
             ct = r.message.cycle_time
             m = r.message
+            fid = codec.send_id(m)  # ours: with our J1939 source address
             row: tuple[str, ...] = (
                 n,
                 r.direction,
                 m.name,
-                f"0x{m.frame_id:08X} (29-bit)" if m.is_extended_frame else f"0x{m.frame_id:03X}",
+                f"0x{fid:08X} (29-bit)" if m.is_extended_frame else f"0x{fid:03X}",
+                j1939.describe(fid) if m.is_j1939 else "-",
+                "yes" if m.is_fd else "no",
                 r.signal.name,
                 _layout(r),
                 _conversion(r),

@@ -53,6 +53,11 @@ class RobotConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class J1939Config:
+    address: int | None = None  # our source address, 0–253; None: the SA in the DBC's IDs
+
+
+@dataclass(frozen=True, slots=True)
 class CanConfig:
     dbc: tuple[Path, ...]  # one or more DBC files, merged in order
     interface: str = "socketcan"
@@ -60,6 +65,7 @@ class CanConfig:
     bitrate: int | None = None
     node: str = "CANDRIVE"
     signals: Mapping[str, RoleSpec | None] = field(default_factory=dict)
+    j1939: J1939Config = J1939Config()
 
 
 @dataclass(frozen=True, slots=True)

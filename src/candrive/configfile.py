@@ -25,6 +25,7 @@ from candrive.config import (
     CanConfig,
     Config,
     ControlConfig,
+    J1939Config,
     RobotConfig,
     RoleSpec,
     StateConfig,
@@ -153,6 +154,7 @@ RANGES = {
     "robot.max_joint_rate_radps": Range(0.0, 100.0, "rad/s"),
     "robot.max_speed_mps": Range(0.0, 100.0, "m/s"),
     "can.bitrate": Range(0.0, 20e6, "bit/s"),
+    "can.j1939.address": Range(0.0, 253.0, lo_open=False),
     "control.command_rate_hz": Range(0.0, 1000.0, "Hz"),
     "control.feedback_cycle_s": Range(1e-4, 60.0, "s", lo_open=False),
     "control.feedback_timeout_s": Range(1e-3, 600.0, "s", lo_open=False),
@@ -389,7 +391,22 @@ def _can(s: _Section, kind: str, base: Path) -> CanConfig:
         bitrate=None if bitrate is None else int(bitrate),
         node=s.string("node", "CANDRIVE") or "CANDRIVE",
         signals=signals,
+        j1939=_j1939(s),
     )
+
+
+def _j1939(s: _Section) -> J1939Config:
+    """``can.j1939``: our J1939 source address (``docs/protocol.md``, "SAE J1939")."""
+    data = s.get("j1939", None)
+    if data is None:
+        return J1939Config()
+    if not isinstance(data, dict):
+        raise s.error("j1939", f"must be a mapping (address: 0–253), got {_show(data)}")
+    sec = _Section(s.file, "can.j1939", data, tuple(J1939Config.__dataclass_fields__))
+    address = sec.number("address", None)
+    if address is not None and address != int(address):
+        raise sec.error("address", f"must be a whole number, got {_fmt(data['address'])}")
+    return J1939Config(address=None if address is None else int(address))
 
 
 def _dbc_files(s: _Section, base: Path) -> tuple[Path, ...]:

@@ -242,6 +242,7 @@ class Daemon:
                 self.channel,
                 bitrate=self.cfg.can.bitrate,
                 filter_ids=self.codec.input_ids | self.codec.output_ids,
+                filter_masks=self.codec.j1939_filters,
             )
         except (can.CanError, OSError, ValueError, ImportError) as e:
             self.bus = None
@@ -299,6 +300,7 @@ class Daemon:
                 period_s=self.period_s,
                 input_ids=self.codec.input_ids | self.codec.output_ids,
                 throttle=self._throttle,
+                input_masks=self.codec.j1939_filters,
             )
             try:
                 await self._lost.wait()
@@ -478,6 +480,7 @@ async def zero_once(cfg: Config, interface: str | None, channel: str | None) -> 
             channel or cfg.can.channel,
             bitrate=cfg.can.bitrate,
             filter_ids=codec.feedback_ids,
+            filter_masks=codec.j1939_filters,
         )
     except (can.CanError, OSError, ValueError, ImportError) as e:
         log.error(

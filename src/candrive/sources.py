@@ -33,6 +33,7 @@ import can
 
 from candrive.bus import (
     BatchReader,
+    Masked,
     SocketReader,
     bus_fileno,
     kernel_filtered,
@@ -210,11 +211,17 @@ class _MessageSource(FrameSource):
     """A python-can bus read as ``can.Message``: the software filter and the stamps."""
 
     def __init__(
-        self, bus: Any, sink: Sink, on_lost: OnLost, filter_ids: frozenset[int] | None
+        self,
+        bus: Any,
+        sink: Sink,
+        on_lost: OnLost,
+        filter_ids: frozenset[int] | None,
+        filter_masks: Masked = frozenset(),
     ) -> None:
         super().__init__(sink, on_lost)
         self.bus = bus
         self._ids = filter_ids or frozenset()
+        self._masks = filter_masks
         self._soft = filter_ids is not None  # None: the kernel filters this bus
 
     @property
@@ -222,7 +229,7 @@ class _MessageSource(FrameSource):
         return not self._soft
 
     def _one(self, msg: Any, now: float) -> Received | None:
-        if self._soft and not passes_filters(msg, self._ids):
+        if self._soft and not passes_filters(msg, self._ids, self._masks):
             self.filtered += 1
             return None
         ts = msg.timestamp
@@ -253,8 +260,9 @@ class FdSource(_MessageSource):
         on_lost: OnLost,
         loop: asyncio.AbstractEventLoop,
         filter_ids: frozenset[int] | None,
+        filter_masks: Masked = frozenset(),
     ) -> None:
-        super().__init__(bus, sink, on_lost, filter_ids)
+        super().__init__(bus, sink, on_lost, filter_ids, filter_masks)
         self._watch(loop, fd, self._on_readable)
 
     def _on_readable(self) -> None:
@@ -288,8 +296,9 @@ class ThreadSource(_MessageSource):
         on_lost: OnLost,
         loop: asyncio.AbstractEventLoop,
         filter_ids: frozenset[int] | None,
+        filter_masks: Masked = frozenset(),
     ) -> None:
-        super().__init__(bus, sink, on_lost, filter_ids)
+        super().__init__(bus, sink, on_lost, filter_ids, filter_masks)
         self._loop = loop
         self._inbox: deque[tuple[Any, float]] = deque()
         self._stop = threading.Event()
@@ -352,15 +361,16 @@ def open_source(
     period_s: float,
     input_ids: frozenset[int],
     throttle: Throttle,
+    input_masks: Masked = frozenset(),
 ) -> FrameSource:
     """The source for a bus, chosen once: its raw CAN socket, its file descriptor, or a
     thread.  Buses whose interface the kernel does not filter are filtered in software
-    to ``input_ids`` (and error frames)."""
+    to ``input_ids`` and ``input_masks`` (and error frames)."""
     raw = raw_can_socket(bus)
     if raw is not None:
         return RawSocketSource(raw, sink, on_lost, loop, period_s=period_s, throttle=throttle)
     soft = None if kernel_filtered(interface) else input_ids
     fd = bus_fileno(bus)
     if fd is not None:
-        return FdSource(bus, fd, sink, on_lost, loop, soft)
-    return ThreadSource(bus, sink, on_lost, loop, soft)
+        return FdSource(bus, fd, sink, on_lost, loop, soft, input_masks)
+    return ThreadSource(bus, sink, on_lost, loop, soft, input_masks)

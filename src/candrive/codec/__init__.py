@@ -6,6 +6,7 @@
   entry point;
 * :mod:`~candrive.codec.layout` compiles bit layouts into decoders and encoders;
 * :mod:`~candrive.codec.classify` holds the one order of the frame classes;
+* :mod:`~candrive.codec.j1939` the fields of a J1939 ID and the one J1939 matching rule;
 * :mod:`~candrive.codec.codec` classifies, decodes and encodes our frames, statelessly;
 * :mod:`~candrive.codec.peer` speaks for the other side (drive, host) in simulators,
   operator tools and tests.

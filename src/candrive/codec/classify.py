@@ -11,7 +11,8 @@ frame that passes them all is decoded; its payload decides between ``out_of_rang
 
 What a frame's ID means to us comes from :class:`IdTable`: one of our inputs (with the
 length it needs), one of our outputs, another ECU's, or a collision — the ID value of
-one of our messages with the other IDE flag.
+one of our messages with the other IDE flag.  J1939 messages match by PGN and source
+address whatever the priority (``docs/protocol.md``, "SAE J1939").
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from candrive.codec import j1939 as j1939_ids
 from candrive.frames import FrameClass
 
 # what an ID is to us
@@ -101,20 +103,38 @@ def _key(ident: int, extended: bool) -> int:
 class IdTable:
     """What each (ID value, IDE flag) is to us.  ``inputs`` maps an input message's
     (frame ID, extended) to its length; ``outputs`` lists our outputs' (frame ID,
-    extended).  Any of their ID values with the other IDE flag collides."""
+    extended).  Any of their ID values with the other IDE flag collides.
+
+    ``j1939`` maps those of them that are J1939 messages to their source address (the
+    sending ECU's for inputs, ours for outputs); ``address`` is ours (None: no PDU1
+    input is addressed).  A J1939 message's row is keyed by its PGN and SA
+    (:func:`candrive.codec.j1939.match_key`), not by its ID: a received extended frame
+    whose ID is no row's is looked up by that key, so that any priority matches and a
+    PDU1 input must be addressed to us or to all.  The exact ID comes first.
+    """
 
     _LUT = 1 << 12  # keys of standard IDs (and extended ones below 2048) by table
 
     def __init__(
-        self, inputs: Mapping[tuple[int, bool], int], outputs: frozenset[tuple[int, bool]]
+        self,
+        inputs: Mapping[tuple[int, bool], int],
+        outputs: frozenset[tuple[int, bool]],
+        j1939: Mapping[tuple[int, bool], int] | None = None,
+        address: int | None = None,
     ) -> None:
+        j1939 = j1939 or {}
+        self.address = -1 if address is None else address
+        self.has_j1939 = bool(j1939)
+        self._keys: dict[tuple[int, bool], int] = {}
         entries: dict[int, tuple[int, int]] = {}
         for fid, ext in outputs:
-            entries[_key(fid, ext)] = (OUTPUT, 0)
+            for k in self._row_keys(fid, ext, j1939, output=True):
+                entries[k] = (OUTPUT, 0)
         for (fid, ext), length in inputs.items():
-            entries[_key(fid, ext)] = (INPUT, length)
-        for k in list(entries):
-            other = k ^ 1
+            for k in self._row_keys(fid, ext, j1939, output=False):
+                entries[k] = (INPUT, length)
+        for fid, ext in set(outputs) | set(inputs):
+            other = _key(fid, not ext)
             if other not in entries:
                 entries[other] = (COLLIDES, 0)
         self._entries = entries
@@ -130,20 +150,60 @@ class IdTable:
         self._big_role = np.array([entries[k][0] for k in big], np.int8)
         self._big_need = np.array([entries[k][1] for k in big], np.int64)
 
+    def _row_keys(
+        self, fid: int, ext: bool, j1939: Mapping[tuple[int, bool], int], *, output: bool
+    ) -> list[int]:
+        sa = j1939.get((fid, ext))
+        if sa is None:
+            self._keys[(fid, ext)] = _key(fid, ext)
+            return [_key(fid, ext)]
+        pg = j1939_ids.pgn(fid)
+        self._keys[(fid, ext)] = j1939_ids.row_key(pg, sa)
+        # our own outputs are ours to whomever they are addressed
+        key = j1939_ids.row_key(pg, sa)
+        return [key, j1939_ids.row_key(pg, sa, foreign_da=True)] if output else [key]
+
     @property
     def entries(self) -> dict[int, tuple[int, int]]:
-        """(ID value << 1 | extended) → (role, needed length), for the per-frame path."""
+        """Table key → (role, needed length), for the per-frame path: the key is
+        ``ID value << 1 | extended``, or for J1939 rows :meth:`match_j1939`'s."""
         return self._entries
+
+    def key_of(self, frame_id: int, extended: bool) -> int:
+        """The table key of one of our messages (by its DBC frame ID)."""
+        return self._keys[(frame_id, extended)]
+
+    def match_j1939(self, ident: int) -> int:
+        """The J1939 key of an extended frame whose exact ID is no row's."""
+        return int(j1939_ids.match_key(ident, self.address))
+
+    def match(self, ident: int, extended: bool) -> int:
+        """The table key of one frame."""
+        k = (ident << 1) | extended
+        if k in self._entries or not (extended and self.has_j1939):
+            return k
+        return self.match_j1939(ident)
 
     def lookup(self, ident: int, extended: bool) -> tuple[int, int]:
         """(role, needed length) of one frame's ID."""
-        return self._entries.get((ident << 1) | extended, _NOT_OURS)
+        return self._entries.get(self.match(ident, extended), _NOT_OURS)
 
-    def lookup_arrays(
+    def match_arrays(
         self, ident: npt.NDArray[np.int64], extended: npt.NDArray[np.bool_]
+    ) -> npt.NDArray[np.int64]:
+        """:meth:`match` over arrays."""
+        ident = ident.astype(np.int64)
+        key = (ident << 1) | extended.astype(np.int64)
+        if self.has_j1939:
+            role, _ = self.lookup_keys(key)
+            j = extended & (role == NOT_OURS)
+            key = np.where(j, j1939_ids.match_key(ident, self.address), key)
+        return key
+
+    def lookup_keys(
+        self, key: npt.NDArray[np.int64]
     ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
-        """:meth:`lookup` over arrays."""
-        key = (ident.astype(np.int64) << 1) | extended.astype(np.int64)
+        """(role, needed length) of table keys."""
         small = key < self._LUT
         idx = np.where(small, key, 0)
         role = self._lut_role[idx]
@@ -159,3 +219,9 @@ class IdTable:
                 role[rows[hit]] = self._big_role[pos[hit]]
                 need[rows[hit]] = self._big_need[pos[hit]]
         return role, need
+
+    def lookup_arrays(
+        self, ident: npt.NDArray[np.int64], extended: npt.NDArray[np.bool_]
+    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+        """:meth:`lookup` over arrays."""
+        return self.lookup_keys(self.match_arrays(ident, extended))

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from candrive.codec import j1939 as j1939_ids
 from candrive.codec.classify import (
     CLASSES,
     CODE,
@@ -29,7 +30,7 @@ from candrive.codec.classify import (
     IdTable,
     class_codes,
 )
-from candrive.codec.layout import FastDecoder, FastEncoder, RawValue, raw_range
+from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue, raw_range
 from candrive.codec.rolemap import Role, RoleMap
 from candrive.config import Config
 from candrive.errors import ConfigError
@@ -70,18 +71,53 @@ class Codec:
         self._build_input_handlers()
         tx = [r for n, r in roles.roles.items() if r.direction == "tx"]
         outputs = {(r.message.frame_id, r.message.is_extended_frame) for r in tx}
-        self.ids = IdTable({k: v[0] for k, v in self._handlers.items()}, frozenset(outputs))
+        # J1939: our messages go out with our source address; others' keep the DBC's
+        self.j1939_address = roles.j1939_address
+        self._out_id = {r.message.name: self._send_id(r.message) for r in tx}
+        j1939 = {
+            (r.message.frame_id, True): j1939_ids.source_address(
+                self._out_id.get(r.message.name, r.message.frame_id)
+            )
+            for r in roles.roles.values()
+            if r.message.is_j1939
+        }
+        self.ids = IdTable(
+            {k: v[0] for k, v in self._handlers.items()},
+            frozenset(outputs),
+            j1939,
+            self.j1939_address,
+        )
+        self._by_key = {self.ids.key_of(*k): v for k, v in self._handlers.items()}
+        # table key → DBC frame ID of the feedback messages (the kinds' batch decoders)
+        self._feedback_fid = {self.ids.key_of(*k): k[0] for k in self.feedback_keys}
+        self._j1939 = self.ids.has_j1939
+        self._address = self.ids.address
         self.input_ids = frozenset(fid for fid, _ in self._handlers)
         self.feedback_ids = frozenset(fid for fid, _ in self.feedback_keys)
-        self.output_ids = frozenset(fid for fid, _ in outputs)
-        self.output_names = {r.message.frame_id: r.message.name for r in tx}
+        self.output_ids = frozenset(self._out_id.values())
+        self.output_names = {self._out_id[r.message.name]: r.message.name for r in tx}
         self.command_ids = frozenset(
-            roles[n].frame_id for n in self.kind.command_roles if n in roles
+            self._out_id[roles[n].message.name] for n in self.kind.command_roles if n in roles
+        )
+        # extended-frame kernel filters (can_id, can_mask) for the J1939 messages
+        self.j1939_filters = frozenset(
+            j1939_ids.receive_filter(fid, sa) for (fid, _), sa in j1939.items()
         )
         self._encoders = {r.message.name: FastEncoder(r.message) for r in tx}
         self._first_class = FirstClass()
         self._memo = self._first_class.memo
         self._entries = self.ids.entries
+
+    def _send_id(self, m: MessageDef) -> int:
+        """The ID one of our messages goes out with: the DBC's, with our source address
+        for a J1939 message (its priority and, PDU1, destination stay the DBC's)."""
+        if m.is_j1939 and self.roles.j1939_address is not None:
+            return j1939_ids.with_source(m.frame_id, self.roles.j1939_address)
+        return m.frame_id
+
+    def send_id(self, m: MessageDef) -> int:
+        """:meth:`_send_id` of one of our messages, or the DBC's ID of another node's."""
+        return self._out_id.get(m.name, m.frame_id)
 
     # ------------------------------------------------------------------ receiving
     def _build_input_handlers(self) -> None:
@@ -109,7 +145,12 @@ class Codec:
         Nothing a frame carries makes this raise."""
         ext = frame.is_extended_id
         aid = frame.arbitration_id
-        role, need = self._entries.get((aid << 1) | ext, _NOT_OURS)
+        key = (aid << 1) | ext
+        hit = self._entries.get(key)
+        if hit is None and ext and self._j1939:
+            key = self.ids.match_j1939(aid)
+            hit = self._entries.get(key)
+        role, need = _NOT_OURS if hit is None else hit
         data = frame.data
         err, rtr, fd = frame.is_error_frame, frame.is_remote_frame, frame.is_fd
         cls = self._memo.get((role, need, err, rtr, fd, len(data)), _MISS)
@@ -118,7 +159,7 @@ class Codec:
         if cls is not None:
             return cls, None
         try:
-            return self._handlers[(aid, bool(ext))][1](data)
+            return self._by_key[key][1](data)
         except (ValueError, struct.error, OverflowError):  # pragma: no cover - defensive
             return FrameClass.OUT_OF_RANGE, None
 
@@ -137,14 +178,18 @@ class Codec:
         feedback rows, and their decoded values as two arrays (the kind's payload
         fields).  Rows of command inputs keep the code of ``command_input``: their
         events are decoded frame by frame, in their place, by :meth:`classify`."""
-        role, need = self.ids.lookup_arrays(ident, eff)
+        keys = self.ids.match_arrays(ident, eff)
+        role, need = self.ids.lookup_keys(keys)
         codes = class_codes(Facts(err, rtr, fd, role, n, need))
         undecided = codes == DECODE
         key_fb = np.zeros(codes.shape[0], bool)
-        for fid, ext in self.feedback_keys:
-            key_fb |= (ident == fid) & (eff == ext)
+        fid = np.zeros(codes.shape[0], np.int64)  # the DBC frame ID a feedback row matched
+        for k, f in self._feedback_fid.items():
+            rows = keys == k
+            key_fb |= rows
+            fid[rows] = f
         fb_rows = np.flatnonzero(undecided & key_fb)
-        p0, p1, bad = self.kind.feedback_batch(ident[fb_rows], data8[fb_rows])
+        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], data8[fb_rows])
         codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
         if bad.any():
             keep = ~bad
@@ -169,6 +214,8 @@ class Codec:
             value, clamped = hi, True
         raw = s.to_raw(r.k * value + r.c)
         rmin, rmax = raw_range(s)
+        if s.not_valid_from is not None:
+            rmax = min(rmax, s.not_valid_from - 1)  # J1939: never send "not available"
         if raw < rmin:
             raw, clamped = rmin, True
         elif raw > rmax:
@@ -185,7 +232,7 @@ class Codec:
         for name, values in by_msg.items():
             enc = self._encoders[name]
             m = enc.message
-            out.append(OutFrame(m.frame_id, enc.pack(values), m.is_extended_frame))
+            out.append(OutFrame(self._out_id[name], enc.pack(values), m.is_extended_frame))
         return out
 
     def alive_modulus(self) -> int | None:
@@ -205,7 +252,8 @@ class Codec:
     def encode_status(
         self, state: int, faults: int, warnings: int, goals_reached: int, rejected_frames: int
     ) -> list[OutFrame]:
-        """DRIVE_STATUS; the counters wrap at their signal width (RejectedFrames wraps)."""
+        """DRIVE_STATUS; the counters wrap at their signal width (RejectedFrames wraps), a
+        J1939 signal's below its not-available values."""
         vals: dict[str, float] = {
             "status_state": state,
             "status_faults": faults,
@@ -216,7 +264,9 @@ class Codec:
             ("status_rejected_frames", rejected_frames),
         ):
             s = self.roles[role].signal
-            vals[role] = v % (1 << s.length) if not s.is_signed else v
+            # J1939: wrap below the not-available values
+            wrap = s.not_valid_from if s.not_valid_from is not None else 1 << s.length
+            vals[role] = v % wrap if not s.is_signed else v
         return self._encode_outputs(vals)
 
     def pose_resolution(self) -> tuple[float, float]:
@@ -251,8 +301,12 @@ def _input_handler(rs: list[Role]) -> Handler:
     ci, oor = FrameClass.COMMAND_INPUT, FrameClass.OUT_OF_RANGE
     goal_roles = INPUT_GROUPS["goal"]
 
+    checks_valid = dec.checks_valid
+
     def decode(data: bytes | bytearray) -> Decoded:
         raws = dec.raw(data)
+        if checks_valid and dec.not_valid(raws):
+            return oor, None  # J1939 reserved, error or not available
         vals: dict[str, float] = {}
         for n, r, raw, (lo, hi) in zip(names, rs, raws, ranges, strict=True):
             phys = raw * r.signal.scale + r.signal.offset

@@ -27,7 +27,8 @@ class SignalDef:
 
     ``to_raw`` turns a physical value into the raw value as cantools does (its
     conversion's ``numeric_scaled_to_raw``).  ``multiplexed``: the signal is only present
-    for some values of the message's multiplexer.
+    for some values of the message's multiplexer.  ``not_valid_from``: raw values at or
+    above it are J1939's reserved, error and not-available values (None: no such rule).
     """
 
     name: str
@@ -45,11 +46,14 @@ class SignalDef:
     receivers: tuple[str, ...]
     multiplexed: bool
     to_raw: Callable[[float], RawValue] = field(compare=False, repr=False)
+    not_valid_from: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class MessageDef:
-    """One DBC message, as plain data."""
+    """One DBC message, as plain data.  ``is_j1939``: the DBC marks it J1939
+    (``VFrameFormat`` J1939PG); its PGN, SA, priority and DA are those of ``frame_id``
+    (:mod:`candrive.codec.j1939`)."""
 
     name: str
     frame_id: int
@@ -62,6 +66,7 @@ class MessageDef:
     signals: tuple[SignalDef, ...]
     is_multiplexed: bool
     source: str = ""  # the DBC file it came from
+    is_j1939: bool = False
 
     def signal(self, name: str) -> SignalDef:
         for s in self.signals:
@@ -149,6 +154,23 @@ class FastDecoder:
             self.kind = "bits"
             self.raw = self._raw_bits
         self._scales = [(s.scale, s.offset) for s in sigs]
+        # J1939 signals: (index, first raw value that is not valid)
+        self._not_valid = [
+            (i, s.not_valid_from) for i, s in enumerate(sigs) if s.not_valid_from is not None
+        ]
+        self.checks_valid = bool(self._not_valid)
+
+    def not_valid(self, raws: Sequence[Any]) -> bool:
+        """Whether any of :meth:`raw`'s values is J1939 reserved, error or not available."""
+        return any(raws[i] >= lim for i, lim in self._not_valid)
+
+    def not_valid_batch(self, raws: Sequence[Any]) -> npt.NDArray[np.bool_]:
+        """:meth:`not_valid` over :meth:`raw_batch`'s arrays."""
+        n = raws[0].shape[0] if raws else 0
+        out = np.zeros(n, bool)
+        for i, lim in self._not_valid:
+            out |= raws[i] >= lim
+        return out
 
     def _compile_struct(self) -> bool:
         fields = self._fields

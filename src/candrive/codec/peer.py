@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from candrive.codec import j1939
 from candrive.codec.codec import Codec
 from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue
 from candrive.frames import HostCommand, OutFrame
@@ -23,8 +24,8 @@ class Peer:
         by_id: dict[int, list[str]] = {}
         for n in kind.command_roles:
             r = self.roles.get(n)
-            if r is not None:
-                by_id.setdefault(r.frame_id, []).append(n)
+            if r is not None:  # by the ID candrive sends it with (J1939: its SA)
+                by_id.setdefault(codec.send_id(r.message), []).append(n)
         for fid, names in by_id.items():
             msg = self.roles[names[0]].message
             self._cmd_decoders[fid] = (
@@ -39,15 +40,24 @@ class Peer:
         return enc
 
     def pack(self, raws: Mapping[str, RawValue]) -> list[OutFrame]:
-        """Frames carrying these roles' raw values, one per message."""
-        by_msg: dict[str, tuple[MessageDef, dict[str, RawValue]]] = {}
+        """Frames carrying these roles' raw values, one per message: with the DBC's ID
+        (the sending ECU's), or candrive's for its own messages; a J1939 PDU1 message to
+        candrive is addressed to candrive's J1939 address."""
+        by_msg: dict[str, tuple[MessageDef, bool, dict[str, RawValue]]] = {}
         for role, raw in raws.items():
             r = self.roles[role]
-            by_msg.setdefault(r.message.name, (r.message, {}))[1][r.signal.name] = raw
+            entry = by_msg.setdefault(r.message.name, (r.message, r.direction == "rx", {}))
+            entry[2][r.signal.name] = raw
         return [
-            OutFrame(m.frame_id, self._encoder(m).pack(v), m.is_extended_frame)
-            for m, v in by_msg.values()
+            OutFrame(self._send_id(m, to_us), self._encoder(m).pack(v), m.is_extended_frame)
+            for m, to_us, v in by_msg.values()
         ]
+
+    def _send_id(self, m: MessageDef, to_us: bool) -> int:
+        address = self.codec.j1939_address
+        if to_us and m.is_j1939 and address is not None:
+            return j1939.with_destination(m.frame_id, address)
+        return self.codec.send_id(m)
 
     def encode(self, values: Mapping[str, float]) -> list[OutFrame]:
         """Frames carrying these roles' values (clamped into their signals' ranges)."""

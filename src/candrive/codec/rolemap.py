@@ -67,6 +67,7 @@ class RoleMap:
     feedback_cycle_s: float
     feedback_timeout_s: float
     output_cycle_s: Mapping[str, float]
+    j1939_address: int | None = None  # our J1939 source address (None: no J1939 message)
 
     @property
     def feedback_cycle_us(self) -> int:

@@ -18,6 +18,7 @@ import cantools
 import cantools.database
 from cantools.database.errors import UnsupportedDatabaseFormatError
 
+from candrive.codec import j1939 as j1939_ids
 from candrive.codec.codec import Codec
 from candrive.codec.layout import MessageDef, SignalDef
 from candrive.codec.rolemap import Role, RoleMap
@@ -52,6 +53,7 @@ def load_roles(cfg: Config, db: Any | None = None) -> RoleMap:
     _check_node(cfg, db, roles, notes)
     notes.extend(kind.check_roles(roles, cfg))
     cycle_s, timeout_s = _feedback_timing(cfg, kind, roles)
+    address = _j1939_address(cfg, roles)
     outputs: dict[str, float] = {}
     for group, role in OUTPUT_GROUPS.items():
         ct = roles[role].message.cycle_time
@@ -74,11 +76,16 @@ def load_roles(cfg: Config, db: Any | None = None) -> RoleMap:
         feedback_cycle_s=cycle_s,
         feedback_timeout_s=timeout_s,
         output_cycle_s=outputs,
+        j1939_address=address,
     )
 
 
-def signal_def(sig: Any) -> SignalDef:
-    """A cantools signal as plain data."""
+def signal_def(sig: Any, j1939: bool = False) -> SignalDef:
+    """A cantools signal as plain data.  In a J1939 message an unsigned integer signal
+    of 8, 16 or 32 bits has J1939's reserved, error and not-available raw values."""
+    nv = None
+    if j1939 and not sig.is_signed and not sig.is_float:
+        nv = j1939_ids.NOT_VALID_FROM.get(int(sig.length))
     return SignalDef(
         name=sig.name,
         start=int(sig.start),
@@ -95,11 +102,14 @@ def signal_def(sig: Any) -> SignalDef:
         receivers=tuple(sig.receivers or ()),
         multiplexed=sig.multiplexer_ids is not None,
         to_raw=sig.conversion.numeric_scaled_to_raw,
+        not_valid_from=nv,
     )
 
 
 def message_def(msg: Any, source: Path) -> MessageDef:
-    """A cantools message as plain data."""
+    """A cantools message as plain data (J1939 when cantools says so: the DBC's
+    ``VFrameFormat`` is J1939PG)."""
+    j1939 = msg.protocol == "j1939"
     return MessageDef(
         name=msg.name,
         frame_id=int(msg.frame_id),
@@ -109,9 +119,10 @@ def message_def(msg: Any, source: Path) -> MessageDef:
         cycle_time=msg.cycle_time,
         senders=tuple(msg.senders or ()),
         receivers=tuple(msg.receivers or ()),
-        signals=tuple(signal_def(s) for s in msg.signals),
+        signals=tuple(signal_def(s, j1939) for s in msg.signals),
         is_multiplexed=bool(msg.is_multiplexed()),
         source=str(source),
+        is_j1939=j1939,
     )
 
 
@@ -163,8 +174,40 @@ def _resolve(
         mdef = defs.get(msg.name)
         if mdef is None:
             mdef = defs[msg.name] = message_def(msg, sources[msg.name])
+        if mdef.is_j1939 and not mdef.is_extended_frame:
+            raise role_error(
+                cfg, name, f"{msg.name} is a J1939 message (VFrameFormat J1939PG) on an 11-bit ID"
+            )
         roles[name] = Role(name, spec, mdef, mdef.signal(sig.name), "rx" if name in rx else "tx")
     return roles
+
+
+def _j1939_address(cfg: Config, roles: dict[str, Role]) -> int | None:
+    """Our J1939 source address: ``can.j1939.address``, else the one SA of our J1939
+    messages in the DBC, else the one destination of the PDU1 messages sent to us; None
+    when no role is on a J1939 message."""
+    msgs = {r.message.name: r for r in roles.values() if r.message.is_j1939}
+    if not msgs:
+        return None
+    if cfg.can.j1939.address is not None:
+        return cfg.can.j1939.address
+    ours = {
+        j1939_ids.source_address(r.message.frame_id) for r in msgs.values() if r.direction == "tx"
+    }
+    if not ours:
+        ours = {
+            da
+            for r in msgs.values()
+            if (da := j1939_ids.destination(r.message.frame_id)) is not None
+        }
+    if len(ours) > 1:
+        raise ConfigError(
+            "required: candrive's J1939 messages in the DBC disagree on its address "
+            f"({', '.join(f'0x{a:02X}' for a in sorted(ours))})",
+            file=cfg.path,
+            where="can.j1939.address",
+        )
+    return ours.pop() if ours else None
 
 
 def _check_node(cfg: Config, db: Any, roles: dict[str, Role], notes: list[str]) -> None:

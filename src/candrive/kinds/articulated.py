@@ -122,9 +122,14 @@ class Articulated(RobotKind):
         speed_float = self._sr.signal.is_float
         fb, oor = FrameClass.FEEDBACK, FrameClass.OUT_OF_RANGE
         isfinite = math.isfinite
+        dec = self._dec
+        checks_valid = dec.checks_valid
 
         def handle(data: bytes | bytearray) -> Decoded:
-            sp, jraw = raw(data)
+            raws = raw(data)
+            if checks_valid and dec.not_valid(raws):
+                return oor, None  # J1939 reserved, error or not available
+            sp, jraw = raws
             phi = ((jraw * js + jo) - jc) / jk
             if not abs(phi) < HALF_PI or (speed_float and not isfinite(sp)):
                 return oor, None
@@ -136,11 +141,14 @@ class Articulated(RobotKind):
     def feedback_batch(
         self, ident: npt.NDArray[np.int64], data8: npt.NDArray[np.uint8]
     ) -> tuple[Any, Any, npt.NDArray[np.bool_]]:
-        sp, jraw = self._dec.raw_batch(data8)
+        raws = self._dec.raw_batch(data8)
+        sp, jraw = raws
         jr = self._jr
         phi = ((jraw * jr.signal.scale + jr.signal.offset) - jr.c) / jr.k
         with np.errstate(invalid="ignore"):
             bad = ~(np.abs(phi) < HALF_PI)
+        if self._dec.checks_valid:
+            bad |= self._dec.not_valid_batch(raws)
         if self._jr.signal.is_float or self._sr.signal.is_float:
             bad |= ~np.isfinite(sp.astype(np.float64))
         return sp, phi, bad

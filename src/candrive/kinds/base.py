@@ -123,7 +123,8 @@ class RobotKind(ABC):
         self, ident: npt.NDArray[np.int64], data8: npt.NDArray[np.uint8]
     ) -> tuple[Any, Any, npt.NDArray[np.bool_]]:
         """The decoders over arrays: the payloads' two fields, and which rows are out
-        of range (those get no payload from the per-frame decoder)."""
+        of range (those get no payload from the per-frame decoder).  ``ident``: the DBC
+        frame ID of the message each row matched (a J1939 frame's own ID may differ)."""
 
     @abstractmethod
     def check_lines(self) -> list[str]:

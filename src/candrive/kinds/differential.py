@@ -154,17 +154,26 @@ class Differential(RobotKind):
         fb = FrameClass.FEEDBACK
         lm, rm = self._lm, self._rm
         if not self.per_message_feedback:
-            raw = self.decoders[lm.frame_id].raw
+            dec = self.decoders[lm.frame_id]
+            raw = dec.raw
+            if dec.checks_valid:
+                oor = FrameClass.OUT_OF_RANGE
 
-            def both(data: bytes | bytearray) -> Decoded:
-                return fb, raw(data)
+                def both(data: bytes | bytearray) -> Decoded:
+                    raws = raw(data)
+                    return (oor, None) if dec.not_valid(raws) else (fb, raws)
+
+            else:
+
+                def both(data: bytes | bytearray) -> Decoded:
+                    return fb, raw(data)
 
             return {(lm.frame_id, lm.is_extended_frame): (lm.length, both)}
         out: dict[tuple[int, bool], tuple[int, Handler]] = {}
         for side, msg in ((0, lm), (1, rm)):
             out[(msg.frame_id, msg.is_extended_frame)] = (
                 msg.length,
-                _side_handler(self.decoders[msg.frame_id].raw, side),
+                _side_handler(self.decoders[msg.frame_id], side),
             )
         return out
 
@@ -176,12 +185,20 @@ class Differential(RobotKind):
         p0 = np.zeros(n, np.int64)
         p1 = np.zeros(n, np.int64)
         if not self.per_message_feedback:
-            p0[:], p1[:] = self.decoders[self._lm.frame_id].raw_batch(data8)
+            dec = self.decoders[self._lm.frame_id]
+            raws = dec.raw_batch(data8)
+            p0[:], p1[:] = raws
+            if dec.checks_valid:
+                bad |= dec.not_valid_batch(raws)
             return p0, p1, bad
         for side, msg in ((0, self._lm), (1, self._rm)):
             rows = ident == msg.frame_id
-            (p1[rows],) = self.decoders[msg.frame_id].raw_batch(data8[rows])
+            dec = self.decoders[msg.frame_id]
+            raws = dec.raw_batch(data8[rows])
+            (p1[rows],) = raws
             p0[rows] = side
+            if dec.checks_valid:
+                bad[rows] = dec.not_valid_batch(raws)
         return p0, p1, bad
 
     def calibration_values(self, cfg: Config) -> dict[str, float]:
@@ -332,8 +349,16 @@ class Differential(RobotKind):
         return CommandSample(t, vl, vr, state, v, omega)
 
 
-def _side_handler(raw: Any, side: int) -> Handler:
-    fb = FrameClass.FEEDBACK
+def _side_handler(dec: FastDecoder, side: int) -> Handler:
+    fb, oor = FrameClass.FEEDBACK, FrameClass.OUT_OF_RANGE
+    raw = dec.raw
+    if dec.checks_valid:
+
+        def checked(data: bytes | bytearray) -> Decoded:
+            raws = raw(data)
+            return (oor, None) if dec.not_valid(raws) else (fb, (side, raws[0]))
+
+        return checked
 
     def handle(data: bytes | bytearray) -> Decoded:
         return fb, (side, raw(data)[0])
