@@ -705,3 +705,39 @@ def test_without_kernel_timestamps_frames_are_read_as_they_come(
     assert d.core.pose.x > 0.0
     # read on arrival: most reads found one frame (at the ticks alone, they would be 10)
     assert sum(1 for n in reads if n == 1) >= 60, reads
+
+
+def test_j1939_machine_reaches_a_goal(tmp_path: Path) -> None:
+    """``candrive run`` and ``candrive sim`` on J1939: feedback with the machine ECU's ID
+    from the DBC, our commands with our source address, a goal addressed to us."""
+    import dataclasses
+
+    from candrive.codec.roles import load_codec
+    from candrive.configfile import load_config
+    from tests.conftest import ROOT
+
+    cfg = load_config(ROOT / "tests" / "data" / "j1939-articulated.yaml")
+    cfg = dataclasses.replace(
+        cfg,
+        state=dataclasses.replace(cfg.state, file=tmp_path / "pose.json"),
+        control=dataclasses.replace(cfg.control, feedback_timeout_s=1.0),
+    )
+    kind = load_codec(cfg).kind
+    plant = kind.plant_params(cfg, kind.demo_imperfections)
+
+    async def body() -> None:
+        async with running(cfg, plant=plant) as (daemon, _node, host):
+
+            def seen(c: str) -> int:
+                return int(daemon.core.snapshot(time.monotonic()).frames[c])
+
+            assert await wait_for(lambda: seen("feedback") > 5, 10)
+            host.goal(3.0, 0.0, 0.0)
+            assert await wait_for(lambda: daemon.core.controller.goals_reached == 1, 45)
+            assert abs(daemon.core.pose.x - 3.0) < 0.11
+            cmds = host.frames(0x0CEF2780)  # PGN 0xEF00 to DA 0x27, SA 0x80, priority 3
+            assert cmds and all(m.is_extended_id for _, m in cmds)
+            assert host.frames(0x0CFF1027)  # the machine's feedback, the DBC's ID
+            assert seen("command_input") >= 1
+
+    arun(body())

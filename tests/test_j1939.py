@@ -1,0 +1,359 @@
+"""SAE J1939: the ID fields, the one matching rule on both paths, not-available values,
+sending with our address, and replay of J1939 logs against an mpmath reference."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import random
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from candrive.bus import input_filters, passes_filters
+from candrive.cli import main
+from candrive.codec import j1939
+from candrive.codec.codec import class_of
+from candrive.codec.peer import Peer
+from candrive.codec.roles import load_codec
+from candrive.config import J1939Config
+from candrive.configfile import load_config
+from candrive.frames import FrameClass
+from tests.conftest import ROOT
+from tests.logsynth import Line, art_motion, reference_articulated, write_log
+
+CFG = ROOT / "tests" / "data" / "j1939-articulated.yaml"
+STATE = 0x0CFF1027  # MACHINE_STATE: PGN 0xFF10 (PDU2) from SA 0x27, priority 3
+CMD = 0x0CEF2780  # MACHINE_CMD: PGN 0xEF00 (PDU1) to DA 0x27 from SA 0x80
+GOAL = 0x18EF8081  # GOAL_POSE: PGN 0xEF00 to DA 0x80 (candrive) from SA 0x81
+POSE = 0x18FF2080
+
+
+def prio(frame_id: int, p: int) -> int:
+    return (frame_id & ~(7 << 26)) | (p << 26)
+
+
+def state_data(speed_raw: int, joint_raw: int) -> bytes:
+    """MACHINE_STATE payload from signed mm/s and 0.1 mrad (the J1939 offsets added)."""
+    return (
+        (speed_raw + 32000).to_bytes(2, "little") + (joint_raw + 32000).to_bytes(2, "little")
+    ) + bytes(4)
+
+
+def goal_data(x_mm: int = 1000) -> bytes:
+    return x_mm.to_bytes(3, "little", signed=True) + bytes(5)
+
+
+@pytest.fixture(scope="module")
+def codec():  # type: ignore[no-untyped-def]
+    return load_codec(load_config(CFG))
+
+
+class Frame:
+    def __init__(self, ident: int, data: bytes, ext: bool = True) -> None:
+        self.arbitration_id = ident
+        self.is_extended_id = ext
+        self.data = data
+        self.is_remote_frame = self.is_error_frame = self.is_fd = False
+
+
+def cls(codec, ident: int, data: bytes, ext: bool = True) -> FrameClass:  # type: ignore[no-untyped-def]
+    return codec.classify(Frame(ident, data, ext))[0]
+
+
+# ------------------------------------------------------------------ the ID fields
+def test_id_fields() -> None:
+    assert j1939.pgn(0x18FEF103) == 0xFEF1 and j1939.source_address(0x18FEF103) == 0x03
+    assert j1939.priority(0x18FEF103) == 6 and j1939.destination(0x18FEF103) is None
+    assert j1939.pgn(CMD) == 0xEF00 and j1939.destination(CMD) == 0x27
+    assert j1939.pgn(0x0DEF2780) == 0x1EF00  # the DP bit is part of the PGN
+    assert j1939.with_source(CMD, 0x42) == 0x0CEF2742
+    assert j1939.with_destination(CMD, 0xFF) == 0x0CEFFF80
+    assert j1939.with_destination(0x18FEF103, 0x00) == 0x18FEF103  # PDU2: no DA
+    assert j1939.describe(CMD) == "PGN 61184 (0xEF00) SA 0x80 P3 DA 0x27"
+
+
+@given(st.lists(st.integers(0, (1 << 29) - 1), min_size=1, max_size=50), st.integers(-1, 253))
+def test_match_key_is_one_rule_on_ints_and_arrays(ids: list[int], ours: int) -> None:
+    arr = j1939.match_key(np.array(ids, np.int64), ours)
+    assert [int(k) for k in arr] == [j1939.match_key(i, ours) for i in ids]
+    for i in ids:  # the priority never matters
+        assert j1939.match_key(prio(i, 7), ours) == j1939.match_key(prio(i, 0), ours)
+
+
+# ------------------------------------------------------------------ matching
+def test_matching_by_pgn_and_source_address(codec) -> None:  # type: ignore[no-untyped-def]
+    fb, ci = FrameClass.FEEDBACK, FrameClass.COMMAND_INPUT
+    assert cls(codec, STATE, state_data(100, 0)) is fb
+    for p in range(8):  # any priority
+        assert cls(codec, prio(STATE, p), state_data(100, 0)) is fb
+    assert cls(codec, j1939.with_source(STATE, 0x28), state_data(100, 0)) is FrameClass.UNKNOWN_ID
+    # PDU1: to us or to all, never to another node
+    assert cls(codec, GOAL, goal_data()) is ci
+    assert cls(codec, prio(GOAL, 3), goal_data()) is ci
+    assert cls(codec, j1939.with_destination(GOAL, 0xFF), goal_data()) is ci
+    other_da = j1939.with_destination(GOAL, 0x55)
+    assert cls(codec, other_da, goal_data()) is FrameClass.UNKNOWN_ID
+    assert cls(codec, j1939.with_source(GOAL, 0x82), goal_data()) is FrameClass.UNKNOWN_ID
+    # our own messages from another node, whatever their priority or destination
+    assert cls(codec, prio(POSE, 3), bytes(8)) is FrameClass.OWN_OUTPUT
+    assert cls(codec, j1939.with_destination(CMD, 0x30), bytes(8)) is FrameClass.OWN_OUTPUT
+    # a 29-bit ID equal to a standard input's value still collides; a J1939 ID's value
+    # as an 11-bit frame would too (none fits in 11 bits here)
+    assert cls(codec, 0x302, bytes(8), ext=True) is FrameClass.EXTENDED_COLLISION
+    assert cls(codec, 0x302, bytes(8), ext=False) is FrameClass.COMMAND_INPUT
+    assert cls(codec, STATE, state_data(100, 0)[:7]) is FrameClass.WRONG_DLC
+
+
+def test_not_available_values_are_out_of_range(codec) -> None:  # type: ignore[no-untyped-def]
+    oor = FrameClass.OUT_OF_RANGE
+    for speed in (0xFB00, 0xFE00, 0xFFFF):
+        data = speed.to_bytes(2, "little") + (32000).to_bytes(2, "little") + bytes(4)
+        assert cls(codec, STATE, data) is oor
+    data = (0xFAFF).to_bytes(2, "little") + (32000).to_bytes(2, "little") + bytes(4)
+    assert cls(codec, STATE, data) is FrameClass.FEEDBACK  # the largest valid value
+    data = (32000).to_bytes(2, "little") + (0xFFFF).to_bytes(2, "little") + bytes(4)
+    assert cls(codec, STATE, data) is oor
+    # signed signals have no J1939 ranges: a goal at x = -1 mm is a goal
+    assert cls(codec, GOAL, goal_data(-1)) is FrameClass.COMMAND_INPUT
+
+
+_IDS = [STATE, CMD, GOAL, POSE, 0x18FF2180, 0x18FF2280, 0x302, 0x301, 0x18FEF103]
+
+
+@st.composite
+def frames(draw: st.DrawFn) -> tuple[int, bool, bytes]:
+    base = draw(st.sampled_from(_IDS))
+    ext = base > 0x7FF or draw(st.booleans())
+    ident = base
+    if ext:
+        ident = prio(ident, draw(st.integers(0, 7)))
+        if draw(st.booleans()):
+            ident = j1939.with_source(ident, draw(st.sampled_from([0x27, 0x28, 0x80, 0x81])))
+        if draw(st.booleans()):
+            ident = j1939.with_destination(ident, draw(st.sampled_from([0x27, 0x80, 0x55, 0xFF])))
+    n = draw(st.sampled_from([0, 1, 7, 8]))
+    kind = draw(st.sampled_from(["valid", "na", "any"]))
+    if kind == "valid":
+        data = state_data(draw(st.integers(-2000, 2000)), draw(st.integers(-7000, 7000)))
+    elif kind == "na":
+        data = draw(st.sampled_from([0xFB00, 0xFFFF])).to_bytes(2, "little") * 2 + bytes(4)
+    else:
+        data = draw(st.binary(min_size=8, max_size=8))
+    return ident, ext, data[:n]
+
+
+@given(st.lists(frames(), min_size=1, max_size=60))
+def test_per_frame_and_array_paths_agree(codec, rows) -> None:  # type: ignore[no-untyped-def]
+    per_frame = [cls(codec, i, d, e) for i, e, d in rows]
+    data8 = np.zeros((len(rows), 8), np.uint8)
+    for k, (_, _, d) in enumerate(rows):
+        data8[k, : len(d)] = np.frombuffer(d, np.uint8)
+    false = np.zeros(len(rows), bool)
+    codes, fb_rows, p0, p1 = codec.classify_arrays(
+        np.array([i for i, _, _ in rows], np.int64),
+        np.array([e for _, e, _ in rows], bool),
+        false,
+        false,
+        false,
+        np.array([len(d) for _, _, d in rows], np.int64),
+        data8,
+    )
+    # host inputs keep the code command_input: replay decodes them frame by frame
+    arrays = [class_of(int(c)) for c in codes]
+    arrays = [
+        pf if a is FrameClass.COMMAND_INPUT else a for a, pf in zip(arrays, per_frame, strict=True)
+    ]
+    assert arrays == per_frame
+    for k, row in enumerate(fb_rows):
+        i, e, d = rows[row]
+        assert codec.classify(Frame(i, d, e))[1] == pytest.approx((p0[k], p1[k]))
+
+
+# ------------------------------------------------------------------ sending
+def test_we_send_with_our_address_and_the_dbc_priority_and_destination(tmp_path: Path) -> None:
+    cfg = load_config(CFG)
+    codec = load_codec(cfg)
+    assert codec.j1939_address == 0x80  # the SA of our messages in the DBC
+    (cmd,) = codec.pack({"speed_cmd": 32000, "joint_angle_cmd": 0xFFFF, "cmd_alive": 3})
+    assert cmd.arbitration_id == CMD and cmd.is_extended_id
+    other = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, j1939=J1939Config(0x42)))
+    c2 = load_codec(other)
+    (cmd,) = c2.pack({"speed_cmd": 32000, "joint_angle_cmd": 0xFFFF, "cmd_alive": 3})
+    assert cmd.arbitration_id == 0x0CEF2742  # priority 3, DA 0x27, SA ours
+    (pose,) = c2.encode_pose(1.0, 2.0, 0.5)
+    assert pose.arbitration_id == 0x18FF2042
+    # our POSE from SA 0x42 is our own output; from the DBC's 0x80 it is another node's
+    assert cls(c2, 0x18FF2042, bytes(8)) is FrameClass.OWN_OUTPUT
+    assert cls(c2, POSE, bytes(8)) is FrameClass.UNKNOWN_ID
+    # a goal must now be addressed to 0x42; the host's peer does so
+    assert cls(c2, GOAL, goal_data()) is FrameClass.UNKNOWN_ID
+    (goal,) = Peer(c2).encode_goal(1.0, 0.0, 0.0)
+    assert goal.arbitration_id == j1939.with_destination(GOAL, 0x42)
+    assert cls(c2, goal.arbitration_id, goal.data) is FrameClass.COMMAND_INPUT
+    # the machine decodes our commands, sent with our address
+    (cmd,) = c2.pack({"speed_cmd": 33000, "joint_angle_cmd": 0xFFFF, "cmd_alive": 1})
+    d = Peer(c2).decode_command(cmd.arbitration_id, cmd.data)
+    assert d is not None and d["speed_cmd"] == pytest.approx(1.0) and d["joint_angle_cmd"] is None
+
+
+def test_values_are_never_sent_as_not_available(codec) -> None:  # type: ignore[no-untyped-def]
+    raw, clamped = codec.raw_for("speed_cmd", 40.0)
+    assert raw == 0xFAFF and clamped
+    # the 16-bit status counters wrap below the not-available values
+    (st_,) = codec.encode_status(0, 0, 0, 0xFB00 + 5, 0)
+    assert int.from_bytes(st_.data[2:4], "little") == 5
+
+
+def test_kernel_and_software_filters_pass_any_priority(codec) -> None:  # type: ignore[no-untyped-def]
+    masks = codec.j1939_filters
+    assert (STATE & 0x03FFFFFF, 0x03FFFFFF) in masks
+    assert (GOAL & 0x03FF00FF, 0x03FF00FF) in masks  # PDU1: any DA (the classifier decides)
+    filt = input_filters(codec.input_ids | codec.output_ids, masks)
+    assert {"can_id": STATE & 0x03FFFFFF, "can_mask": 0x03FFFFFF, "extended": True} in filt
+    ids = codec.input_ids | codec.output_ids
+
+    def passes(ident: int, ext: bool = True) -> bool:
+        return passes_filters(can.Message(arbitration_id=ident, is_extended_id=ext), ids, masks)
+
+    assert passes(prio(STATE, 7)) and passes(prio(GOAL, 0)) and passes(0x302, False)
+    assert passes(j1939.with_destination(GOAL, 0x55))
+    assert not passes(j1939.with_source(STATE, 0x28)) and not passes(0x18FEF103)
+
+
+# ------------------------------------------------------------------ config and check
+def test_address_key(tmp_path: Path) -> None:
+    from candrive.errors import ConfigError
+
+    text = CFG.read_text().replace(
+        "  node: CANDRIVE\n", "  node: CANDRIVE\n  j1939: {address: 0x42}\n"
+    )
+    dbcs = (
+        "["
+        + ", ".join(str(ROOT / "tests/data" / n) for n in ("j1939-machine.dbc", "j1939-host.dbc"))
+        + "]"
+    )
+    text = text.replace("[j1939-machine.dbc, j1939-host.dbc]", dbcs)
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    assert load_config(p).can.j1939.address == 0x42
+    for bad, what in (("254", r"in \[0, 253\]"), ("1.5", "whole number"), ("x", "a number")):
+        p.write_text(text.replace("address: 0x42", f"address: {bad}"))
+        with pytest.raises(ConfigError, match=what) as e:
+            load_config(p)
+        assert "can.j1939.address" in str(e.value)
+    p.write_text(text.replace("j1939: {address: 0x42}", "j1939: {adress: 1}"))
+    with pytest.raises(ConfigError, match="did you mean address"):
+        load_config(p)
+
+
+def test_check_shows_pgn_sa_priority_and_fd(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--config", str(CFG)]) == 0
+    out = capsys.readouterr().out
+    assert "our source address 0x80" in out
+    row = next(ln for ln in out.splitlines() if ln.startswith("speed_cmd "))
+    assert "PGN 61184 (0xEF00) SA 0x80 P3 DA 0x27" in row and "  no  " in row
+    row = next(ln for ln in out.splitlines() if ln.startswith("set_pose_x "))
+    assert " -  " in row  # an 11-bit message: no J1939 fields
+
+
+# ------------------------------------------------------------------ replay
+def j1939_log(seed: int, nframes: int = 600) -> tuple[list[Line], list[tuple[int, int, int]], dict]:
+    """A J1939 log: MACHINE_STATE at varying priorities, and among it the same PGN from
+    another SA, not-available values, goals to us, to all and to another node, our own
+    messages sent by someone else, and a 29-bit ID with a standard input's value."""
+    rng = random.Random(seed)
+    samples = art_motion(seed, nframes, 200_000)
+    lines: list[Line] = []
+    expect = dict.fromkeys(("feedback", "unknown_id", "out_of_range", "command_input"), 0)
+    expect.update(own_output=0, extended_collision=0)
+    for k, (t, v, j) in enumerate(samples):
+        lines.append(Line(t, prio(STATE, rng.choice([3, 3, 6, 0, 7])), state_data(v, j), True))
+        expect["feedback"] += 1
+        r = k % 10
+        if r == 1:  # the same PGN from another ECU: ignored, however plausible
+            lines.append(Line(t + 5, j1939.with_source(STATE, 0x28), state_data(3000, 5000), True))
+            expect["unknown_id"] += 1
+        elif r == 2:
+            na = rng.choice([(0xFB00, 32000), (0xFFFF, 32000), (32000, 0xFFFE)])
+            data = na[0].to_bytes(2, "little") + na[1].to_bytes(2, "little") + bytes(4)
+            lines.append(Line(t + 5, STATE, data, True))
+            expect["out_of_range"] += 1
+        elif r == 3:
+            da = rng.choice([0x80, 0xFF, 0x55])
+            lines.append(Line(t + 5, j1939.with_destination(prio(GOAL, 5), da), goal_data(), True))
+            expect["command_input" if da != 0x55 else "unknown_id"] += 1
+        elif r == 4:
+            lines.append(Line(t + 5, prio(POSE, 2), bytes(8), True))
+            expect["own_output"] += 1
+        elif r == 5:
+            lines.append(Line(t + 5, 0x302, bytes(8), True))
+            expect["extended_collision"] += 1
+    return lines, samples, expect
+
+
+def replay_json(capsys: pytest.CaptureFixture[str], log: Path, *extra: str) -> dict:
+    assert main(["replay", "--config", str(CFG), str(log), "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_replay_matches_the_mpmath_reference(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, seed: int
+) -> None:
+    lines, samples, expect = j1939_log(seed)
+    log = tmp_path / "j1939.log"
+    write_log(log, lines)
+    cfg = load_config(CFG)
+    ref = reference_articulated(
+        samples,
+        cfg.robot.front_length_m,
+        cfg.robot.rear_length_m,
+        0.001,
+        0.0001,
+        load_codec(cfg).roles.feedback_timeout_us,
+    )
+    for extra in ((), ("--no-fast",)):
+        out = replay_json(capsys, log, *extra)
+        assert out["fast_path"] is (not extra)
+        frames = {k: v for k, v in out["frames"].items() if v}
+        assert frames == {k: v for k, v in expect.items() if v}
+        p = out["final_pose"]
+        assert math.hypot(p["x"] - ref["x"], p["y"] - ref["y"]) < 1e-6
+        assert abs(math.remainder(p["theta"] - ref["theta"], 2 * math.pi)) < 1e-9
+        assert out["distance_m"] == pytest.approx(ref["distance_m"], abs=1e-6)
+
+
+@given(st.integers(0, 10_000))
+def test_replay_paths_agree_on_j1939_logs(tmp_path_factory, seed: int) -> None:  # type: ignore[no-untyped-def]
+    import contextlib
+    import io
+
+    lines, _, _ = j1939_log(seed, nframes=120)
+    rng = random.Random(seed)
+    extra = [  # arbitrary extended traffic near our PGNs
+        Line(
+            ln.t_us + 7,
+            rng.choice(_IDS) ^ (rng.randrange(256) << rng.choice([0, 8, 26])),
+            bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
+            True,
+        )
+        for ln in itertools.islice(lines, 0, None, 7)
+    ]
+    log = tmp_path_factory.mktemp("j") / "mixed.log"
+    write_log(log, sorted(lines + extra, key=lambda ln: ln.t_us))
+    outs = []
+    for flags in ((), ("--no-fast",)):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["replay", "--config", str(CFG), str(log), "--json", *flags]) == 0
+        outs.append(json.loads(buf.getvalue().strip().splitlines()[-1]))
+    fast, ref = outs
+    assert fast["frames"] == ref["frames"] and fast["updates"] == ref["updates"]
+    assert fast["final_pose"] == pytest.approx(ref["final_pose"], abs=1e-9)
