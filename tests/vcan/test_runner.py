@@ -18,7 +18,11 @@ import pytest
 from tests.conftest import ROOT
 from tests.vcan.tools import skip_unless
 
-pytestmark = pytest.mark.slow  # each case boots the VM
+# each case boots the VM: a busybox boot takes ~4 s under TCG; systemd as PID 1 takes
+# much longer, and beside a CPU load of 2x the cores it took over the suite's default
+# 120 s.  A case may take as long as the runner's own limit, plus the VM's shutdown.
+RUN_TIMEOUT_S = 300
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(RUN_TIMEOUT_S + 30)]
 
 RUNNER = ROOT / "tests" / "vcan" / "run-in-vm.sh"
 VM_FAILED = 86
@@ -46,7 +50,7 @@ def run(*cmd: str, **env: str) -> subprocess.CompletedProcess[str]:
         [str(RUNNER), *cmd],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=RUN_TIMEOUT_S,
         env={**os.environ, **env},
         cwd=ROOT,
     )
