@@ -121,3 +121,138 @@ def test_batch_equals_per_frame(
     assert abs(o.pose.x - ref.pose.x) <= 1e-9 and abs(o.pose.y - ref.pose.y) <= 1e-9
     assert abs(angle_diff(o.pose.theta, ref.pose.theta)) <= 1e-12
     assert math.isclose(o.distance_m, ref.distance_m, rel_tol=1e-12, abs_tol=1e-12)
+
+
+# ---------------------------------------------------------------- two messages
+NAN = math.nan
+
+
+def test_split_baseline_is_the_first_event_holding_both() -> None:
+    o = make()
+    assert o.feed_split(0, 1000.0, NAN) is Outcome.PENDING  # speed only: nothing held yet
+    assert not o.has_baseline and o.stats.updates == 0
+    assert o.feed_split(30_000, 1000.0, NAN) is Outcome.PENDING  # a newer speed replaces it
+    assert o.feed_split(40_000, NAN, 0.2) is Outcome.UPDATE  # the baseline
+    assert o.has_baseline and o.pose == Pose(0.0, 0.0, 0.0) and o.stats.updates == 1
+    assert o.last_update_t_us == 40_000 and o.joint_angle_rad == 0.2
+
+
+def test_split_zero_order_hold_uses_the_values_held_before_the_event() -> None:
+    o = make()
+    o.feed_split(0, 1000.0, NAN)
+    o.feed_split(0, NAN, 0.0)  # equal timestamps of two messages: the baseline
+    o.feed_split(20_000, 2000.0, NAN)  # 20 ms at the held 1 m/s, φ = 0
+    assert math.isclose(o.pose.x, 0.02, abs_tol=1e-15) and o.pose.theta == 0
+    o.feed_split(50_000, NAN, 0.4)  # 30 ms at the held 2 m/s, the held φ = 0
+    assert math.isclose(o.pose.x, 0.08, abs_tol=1e-15) and o.pose.theta == 0
+    o.feed_split(60_000, 2000.0, NAN)  # 10 ms at 2 m/s on φ = 0.4
+    ds = 2000 * 10_000 * SPEED_SCALE * 1e-6
+    assert math.isclose(o.pose.theta, ds * math.sin(0.4) / (A * math.cos(0.4) + B), rel_tol=1e-15)
+    assert o.stats.updates == 4 and o.stats.gaps == 0
+    assert o.velocity()[0] == 2.0
+
+
+def test_split_joint_rate_term_uses_the_angle_before_and_after() -> None:
+    o = make(corr=True)
+    o.feed_split(0, 1000.0, NAN)
+    o.feed_split(10_000, NAN, 0.1)
+    o.feed_split(30_000, 1000.0, NAN)  # a speed event: φ unchanged, no joint-rate term
+    ds = 1000 * 20_000 * SPEED_SCALE * 1e-6
+    th1 = ds * math.sin(0.1) / (A * math.cos(0.1) + B)
+    assert math.isclose(o.pose.theta, th1, rel_tol=1e-15)
+    o.feed_split(30_000, NAN, 0.15)  # the joint moved, at the same instant: only b·Δφ
+    assert math.isclose(o.pose.theta, th1 + B * 0.05 / (A * math.cos(0.1) + B), rel_tol=1e-12)
+
+
+def test_split_time_checks_per_message_and_across() -> None:
+    o = make()
+    o.feed_split(100_000, 1000.0, NAN)
+    o.feed_split(120_000, NAN, 0.1)
+    assert o.feed_split(100_000, 1000.0, NAN) is Outcome.NON_MONOTONIC  # its own message
+    # later than its own message's previous frame, earlier than the other's last event
+    assert o.feed_split(110_000, 1000.0, NAN) is Outcome.NON_MONOTONIC
+    assert o.feed_split(120_000, NAN, 0.1) is Outcome.NON_MONOTONIC  # not later: rejected
+    assert o.feed_split(120_000, 1000.0, NAN) is Outcome.UPDATE  # equal to the other's: zero
+    assert o.pose == Pose(0.0, 0.0, 0.0) and o.stats.non_monotonic == 3
+
+
+def test_split_gap_and_a_silent_message() -> None:
+    o = make()  # timeout 0.2 s
+    o.feed_split(0, 1000.0, NAN)
+    o.feed_split(10_000, NAN, 0.0)
+    # the joint message falls silent: every speed interval is short, but the held joint
+    # angle grows older than the timeout and is not trusted from then on
+    for k in range(1, 21):
+        o.feed_split(k * 20_000, 1000.0, NAN)
+    assert o.stats.gaps == 10  # integrated while φ was at most 0.2 s old: up to 210 ms
+    assert math.isclose(o.pose.x, 0.19, rel_tol=1e-12)
+    o.feed_split(401_000, NAN, 0.0)  # back, but the interval held the old φ: a gap
+    o.feed_split(420_000, 1000.0, NAN)  # both fresh again: integrated
+    assert o.stats.gaps == 11 and math.isclose(o.pose.x, 0.209, rel_tol=1e-12)
+    o.feed_split(700_000, 1000.0, NAN)  # an interval of 0.28 s: a gap, not integrated
+    assert o.stats.gaps == 12 and math.isclose(o.pose.x, 0.209, rel_tol=1e-12)
+
+
+@settings(max_examples=100)
+@given(st.lists(samples, min_size=1, max_size=100), st.booleans(), st.integers(0, 10))
+def test_split_with_both_values_is_the_one_message_rule(
+    rows: list[tuple[int, int, int]], corr: bool, nback: int
+) -> None:
+    """Bit for bit: one message is the two-message rule with every frame carrying both."""
+    one, two = make(corr), make(corr)
+    t = 1_000_000
+    for i, (dt, v, j) in enumerate(rows):
+        t += dt if i % 13 != 4 else 250_000
+        for tt in (t, t - 5) if i < nback else (t,):
+            assert one.feed(tt, v, j * JOINT_SCALE) is two.feed_split(tt, v, j * JOINT_SCALE)
+    assert one.pose == two.pose and one.stats == two.stats
+    assert one.distance_m == two.distance_m and one.velocity() == two.velocity()
+
+
+def split_stream(draw: st.DrawFn) -> list[tuple[int, float, float]]:
+    """Frames of two messages: interleaved, equal timestamps, late frames of either
+    message (per message and across), gaps and a message falling silent."""
+    n = draw(st.integers(1, 120))
+    t = 5_000_000
+    out: list[tuple[int, float, float]] = []
+    for _ in range(n):
+        step = draw(st.sampled_from([0, 0, 1, 7_000, 20_000, 50_000, 150_000, 300_000]))
+        back = draw(st.sampled_from([0] * 8 + [1, 30_000]))
+        t += step
+        tt = t - back
+        if draw(st.booleans()):
+            out.append((tt, float(draw(st.integers(-3000, 3000))), NAN))
+        else:
+            out.append((tt, NAN, draw(st.integers(-14000, 14000)) * JOINT_SCALE))
+    return out
+
+
+@settings(max_examples=200)
+@given(st.data(), st.booleans(), st.lists(st.integers(1, 40), min_size=1, max_size=5))
+def test_split_batch_equals_per_frame(data: st.DataObject, corr: bool, chunks: list[int]) -> None:
+    frames = split_stream(data.draw)
+    ref = make(corr)
+    outcomes = [ref.feed_split(*f) for f in frames]
+    o = make(corr)
+    arr = [np.array(c) for c in zip(*frames, strict=True)]
+    got: list[int] = []
+    rows = 0
+    i = ci = 0
+    while i < len(frames):
+        k = chunks[ci % len(chunks)]
+        ci += 1
+        res = o.feed_split_batch(arr[0][i : i + k], arr[1][i : i + k], arr[2][i : i + k])
+        got.extend(res.frame_outcomes.tolist())
+        rows += res.t_us.shape[0]
+        i += k
+    assert got == [2 if oc is Outcome.NON_MONOTONIC else 0 for oc in outcomes]
+    assert o.stats == ref.stats and rows == ref.stats.updates
+    assert o.has_baseline == ref.has_baseline and o.last_update_t_us == ref.last_update_t_us
+    assert o.joint_angle_rad == ref.joint_angle_rad and o.velocity() == ref.velocity()
+    assert abs(o.pose.x - ref.pose.x) <= 1e-9 and abs(o.pose.y - ref.pose.y) <= 1e-9
+    assert abs(angle_diff(o.pose.theta, ref.pose.theta)) <= 1e-12
+    assert math.isclose(o.distance_m, ref.distance_m, rel_tol=1e-12, abs_tol=1e-12)
+    # and either path picks up where the other stopped
+    tail = (frames[-1][0] + 20_000, 500.0, NAN)
+    assert o.feed_split(*tail) is ref.feed_split(*tail)
+    assert abs(o.pose.x - ref.pose.x) <= 1e-9

@@ -21,7 +21,11 @@ differential robot:
 
 For the articulated machine the interval since the previous accepted frame is integrated
 with the previous frame's speed and joint angle (zero-order hold, as in Hellström's
-algorithm), with the distance carried as integer raw speed × integer microseconds.
+algorithm), with the distance carried as integer raw speed × integer microseconds.  When
+speed and joint angle come in two messages, every accepted frame of either is an event:
+the interval since the previous event is integrated with the values held before it, then
+the frame's value replaces its signal's held value (``docs/protocol.md``, "Articulated
+integration"); with one message that is the rule above.
 
 Every class has a per-frame path (``feed*``) and a numpy batch path (``feed_batch*``)
 that advance the same state, so a log can be processed in chunks and either path picks
@@ -684,6 +688,11 @@ class ArticulatedOdometry:
     1, 2, 4), or with the joint-rate correction
     Δθ = (Δs·sin φ + b·(φ_k − φ_{k−1}))/(a·cos φ + b), both with the previous sample's
     φ; the position follows the arc in chord form (steps 3, 5, 6).
+
+    One message: :meth:`feed` and :meth:`feed_batch`.  Speed and joint angle in two
+    messages: :meth:`feed_split` and :meth:`feed_split_batch`, whose frames carry one
+    of the two values and NaN for the other ("not in this frame"); an object is fed by
+    one pair or the other.
     """
 
     def __init__(
@@ -711,6 +720,13 @@ class ArticulatedOdometry:
         self._dist = NeumaierSum()
         self._prev: tuple[int, int | float, float] | None = None  # (t_us, speed_raw, φ)
         self._last_update_t: int | None = None
+        # two messages: each signal's held value and the timestamp of the frame that
+        # brought it (None: none yet), and the last event's timestamp
+        self._hs: float | None = None
+        self._ts = 0
+        self._hp: float | None = None
+        self._tp = 0
+        self._t_ev: int | None = None
 
     @property
     def has_baseline(self) -> bool:
@@ -731,7 +747,7 @@ class ArticulatedOdometry:
     @property
     def joint_angle_rad(self) -> float | None:
         """The last measured joint angle."""
-        return None if self._prev is None else self._prev[2]
+        return self._hp if self._prev is None else self._prev[2]
 
     def last_raw(self) -> tuple[int, int] | None:
         """No counters on an articulated machine (the pose file stores none)."""
@@ -757,6 +773,8 @@ class ArticulatedOdometry:
     def new_baseline(self) -> None:
         self._prev = None
         self._last_update_t = None
+        self._hs = self._hp = None
+        self._t_ev = None
 
     def _distance(self, speed_raw: int | float, dt_us: int) -> float:
         ds = (speed_raw * dt_us) * self._m_per_raw_us
@@ -781,21 +799,71 @@ class ArticulatedOdometry:
         if dt > self.feedback_timeout_us:
             st.gaps += 1  # not integrated: the hold is not trusted over a gap
         else:
-            ds = self._distance(praw, dt)
-            a, b = self._a, self._b
-            den = a * math.cos(pphi) + b
-            if self._corr:
-                dth = (ds * math.sin(pphi) + b * (phi_rad - pphi)) / den
-            else:
-                dth = ds * math.sin(pphi) / den
-            if ds or dth:
-                half = 0.5 * dth
-                dx, dy = chord_delta(ds, self._theta.value + half, half)
-                self._x.add(dx)
-                self._y.add(dy)
-                self._theta.add(dth)
-                self._dist.add(abs(ds))
+            self._step(dt, praw, pphi, phi_rad)
         self._prev = (t_us, speed_raw, phi_rad)
+        self._last_update_t = t_us
+        st.updates += 1
+        return Outcome.UPDATE
+
+    def _step(self, dt_us: int, speed_raw: int | float, phi_rad: float, phi_after: float) -> None:
+        """Integrate ``dt_us`` with the held speed and φ (App. 1 steps 1–6); ``phi_after``
+        is φ after the event, for the joint-rate term."""
+        ds = self._distance(speed_raw, dt_us)
+        a, b = self._a, self._b
+        den = a * math.cos(phi_rad) + b
+        if self._corr:
+            dth = (ds * math.sin(phi_rad) + b * (phi_after - phi_rad)) / den
+        else:
+            dth = ds * math.sin(phi_rad) / den
+        if ds or dth:
+            half = 0.5 * dth
+            dx, dy = chord_delta(ds, self._theta.value + half, half)
+            self._x.add(dx)
+            self._y.add(dy)
+            self._theta.add(dth)
+            self._dist.add(abs(ds))
+
+    def feed_split(self, t_us: int, speed_raw: float, phi_rad: float) -> Outcome:
+        """Feed one frame of two-message feedback: ``speed_raw`` or ``phi_rad`` is NaN
+        (not in this frame).  The frame is an event: ``non_monotonic`` if it is not later
+        than its own message's previous accepted frame, or earlier than the last event
+        of either message; otherwise the interval since the last event is integrated
+        with the values held before it (a gap when either held value is older than the
+        timeout), then its value is held.  PENDING until both values are held; the
+        event that completes them is the baseline."""
+        has_s = speed_raw == speed_raw
+        has_p = phi_rad == phi_rad
+        st = self.stats
+        hs, hp, t_ev = self._hs, self._hp, self._t_ev
+        ts, tp = self._ts, self._tp
+        if (
+            (t_ev is not None and t_us < t_ev)
+            or (has_s and hs is not None and t_us <= ts)
+            or (has_p and hp is not None and t_us <= tp)
+        ):
+            st.non_monotonic += 1
+            return Outcome.NON_MONOTONIC
+        if has_s:
+            self._hs, self._ts = speed_raw, t_us
+        if has_p:
+            self._hp, self._tp = phi_rad, t_us
+        self._t_ev = t_us
+        prev = self._prev
+        if prev is None:
+            if self._hs is None or self._hp is None:
+                return Outcome.PENDING
+            self._prev = (t_us, self._hs, self._hp)  # the baseline
+            self._last_update_t = t_us
+            st.updates += 1
+            return Outcome.UPDATE
+        pt, praw, pphi = prev
+        hs, hp = self._hs, self._hp
+        assert hs is not None and hp is not None  # held since the baseline
+        if t_us - min(ts, tp) > self.feedback_timeout_us:
+            st.gaps += 1  # a held value older than the timeout is not trusted
+        else:
+            self._step(t_us - pt, praw, pphi, hp)
+        self._prev = (t_us, hs, hp)
         self._last_update_t = t_us
         st.updates += 1
         return Outcome.UPDATE
@@ -852,17 +920,42 @@ class ArticulatedOdometry:
         integ = ~gap
         if first_is_baseline:
             integ[0] = False
-        ds = (psp * dt) * self._m_per_raw_us
+        ds, dth = self._steps_batch(dt, psp, pph, ph, integ)
+        x, y, theta = self._integrate_batch(ds, dth)
+        self.stats.gaps += int(np.count_nonzero(gap))
+        self.stats.updates += m
+        last_sp = sp[-1].item()
+        self._prev = (int(t[-1]), last_sp, float(ph[-1]))
+        self._last_update_t = int(t[-1])
+        return BatchResult(t, x, y, theta, outcomes)
+
+    def _steps_batch(
+        self,
+        dt: IntArray,
+        speed_raw: npt.NDArray[np.int64] | FloatArray,
+        phi_rad: FloatArray,
+        phi_after: FloatArray,
+        integ: npt.NDArray[np.bool_],
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_step`'s (Δs, Δθ) over arrays, zero where ``integ`` is false."""
+        ds = (speed_raw * dt) * self._m_per_raw_us
         if self._offset_m_per_us:
             ds = ds + dt * self._offset_m_per_us
         ds = np.where(integ, ds, 0.0)
         a, b = self._a, self._b
-        den = a * np.cos(pph) + b
+        den = a * np.cos(phi_rad) + b
         if self._corr:
-            dth = (ds * np.sin(pph) + b * (ph - pph)) / den
+            dth = (ds * np.sin(phi_rad) + b * (phi_after - phi_rad)) / den
         else:
-            dth = ds * np.sin(pph) / den
+            dth = ds * np.sin(phi_rad) / den
         dth = np.where(integ, dth, 0.0)
+        return ds.astype(np.float64, copy=False), dth
+
+    def _integrate_batch(
+        self, ds: FloatArray, dth: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Advance the pose by the steps (Δs, Δθ) in chord form; the poses after each,
+        θ wrapped."""
         theta_start = self._theta.value
         th_after = compensated_cumsum(self._theta, dth)
         th_before = np.concatenate(([theta_start], th_after[:-1]))
@@ -871,9 +964,106 @@ class ArticulatedOdometry:
         x = compensated_cumsum(self._x, dx)
         y = compensated_cumsum(self._y, dy)
         self._dist.add(float(np.sum(np.abs(ds))))
+        return x, y, wrap_angle_batch(th_after)
+
+    def feed_split_batch(
+        self, t_us: npt.ArrayLike, speed_raw: npt.ArrayLike, phi_rad: npt.ArrayLike
+    ) -> BatchResult:
+        """Vectorized :meth:`feed_split` over many frames, advancing the same state:
+        the held values before and after each event are forward fills of the frames'
+        values, so only the (rare) time checks that fail run frame by frame."""
+        t = np.ascontiguousarray(t_us, dtype=np.int64)
+        sp = np.ascontiguousarray(speed_raw, dtype=np.float64)
+        ph = np.ascontiguousarray(phi_rad, dtype=np.float64)
+        n = t.shape[0]
+        outcomes = np.zeros(n, np.int8)
+        if n == 0:
+            return BatchResult.empty()
+        has_s = ~np.isnan(sp)
+        has_p = ~np.isnan(ph)
+        never = np.iinfo(np.int64).min  # "no frame yet": every timestamp is later
+        ts0 = self._ts if self._hs is not None else never
+        tp0 = self._tp if self._hp is not None else never
+        tev0 = self._t_ev if self._t_ev is not None else never
+        keep = self._monotonic_split(t, has_s, has_p, ts0, tp0, tev0, outcomes)
+        if keep is not None:
+            self.stats.non_monotonic += int(n - np.count_nonzero(keep))
+            t, sp, ph, has_s, has_p = t[keep], sp[keep], ph[keep], has_s[keep], has_p[keep]
+        m = t.shape[0]
+        if m == 0:
+            return BatchResult(
+                np.empty(0, np.int64), np.empty(0), np.empty(0), np.empty(0), outcomes
+            )
+        # index 0 is the state carried in, k ≥ 1 the k-th kept frame
+        pos = np.arange(1, m + 1)
+        i_s = np.maximum.accumulate(np.where(has_s, pos, 0))
+        i_p = np.maximum.accumulate(np.where(has_p, pos, 0))
+        nan = np.float64(np.nan)
+        sp_x = np.concatenate(([self._hs if self._hs is not None else nan], sp))
+        ph_x = np.concatenate(([self._hp if self._hp is not None else nan], ph))
+        ts_x = np.concatenate(([ts0], t))
+        tp_x = np.concatenate(([tp0], t))
+        b_s = np.concatenate(([0], i_s[:-1]))  # the frames holding the values before
+        b_p = np.concatenate(([0], i_p[:-1]))
+        s_before, p_before, p_after = sp_x[b_s], ph_x[b_p], ph_x[i_p]
+        based = ~np.isnan(s_before) & ~np.isnan(p_before)  # a baseline before the event
+        update = ~np.isnan(sp_x[i_s]) & ~np.isnan(p_after)
+        dt = t - np.concatenate(([tev0], t[:-1]))
+        age = t - np.minimum(ts_x[b_s], tp_x[b_p])  # of the older held value
+        gap = based & (age > self.feedback_timeout_us)
+        integ = based & ~gap
+        dt = np.where(integ, dt, 0)
+        ds, dth = self._steps_batch(
+            dt, np.where(integ, s_before, 0.0), np.where(integ, p_before, 0.0), p_after, integ
+        )
+        u = np.flatnonzero(update)
+        x, y, theta = self._integrate_batch(ds[u], dth[u])
         self.stats.gaps += int(np.count_nonzero(gap))
-        self.stats.updates += m
-        last_sp = sp[-1].item()
-        self._prev = (int(t[-1]), last_sp, float(ph[-1]))
-        self._last_update_t = int(t[-1])
-        return BatchResult(t, x, y, wrap_angle_batch(th_after), outcomes)
+        self.stats.updates += int(u.shape[0])
+        k_s, k_p = int(i_s[-1]), int(i_p[-1])
+        self._hs = float(sp_x[k_s]) if k_s or self._hs is not None else None
+        self._hp = float(ph_x[k_p]) if k_p or self._hp is not None else None
+        self._ts, self._tp = int(ts_x[k_s]), int(tp_x[k_p])
+        self._t_ev = int(t[-1])
+        if u.shape[0]:
+            assert self._hs is not None and self._hp is not None
+            self._prev = (self._t_ev, self._hs, self._hp)
+            self._last_update_t = int(t[u[-1]])
+        return BatchResult(t[u], x, y, theta, outcomes)
+
+    @staticmethod
+    def _monotonic_split(
+        t: IntArray,
+        has_s: npt.NDArray[np.bool_],
+        has_p: npt.NDArray[np.bool_],
+        ts0: int,
+        tp0: int,
+        tev0: int,
+        outcomes: npt.NDArray[np.int8],
+    ) -> npt.NDArray[np.bool_] | None:
+        """:meth:`feed_split`'s time checks over arrays: None when every frame passes,
+        else which frames are kept (the rejected ones marked in ``outcomes``).  The
+        checks compare with the last accepted frames, so they are sequential; a
+        vector test finds the common case where nothing is rejected."""
+        ts_, tp_ = t[has_s], t[has_p]
+        if (
+            t[0] >= tev0
+            and bool(np.all(t[1:] >= t[:-1]))
+            and (ts_.shape[0] == 0 or (ts_[0] > ts0 and bool(np.all(ts_[1:] > ts_[:-1]))))
+            and (tp_.shape[0] == 0 or (tp_[0] > tp0 and bool(np.all(tp_[1:] > tp_[:-1]))))
+        ):
+            return None
+        keep = np.ones(t.shape[0], bool)
+        ls, lp, le = ts0, tp0, tev0
+        rows = zip(t.tolist(), has_s.tolist(), has_p.tolist(), strict=True)
+        for i, (ti, s, p) in enumerate(rows):
+            if ti < le or (s and ti <= ls) or (p and ti <= lp):
+                keep[i] = False
+                outcomes[i] = OUT_NONMONO
+                continue
+            le = ti
+            if s:
+                ls = ti
+            if p:
+                lp = ti
+        return keep
