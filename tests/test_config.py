@@ -373,3 +373,22 @@ def test_hostile_configs_are_config_errors(tmp_path: Path, text: str, says: str)
     with pytest.raises(ConfigError) as e:
         load_config(path)
     assert says in str(e.value)
+
+
+def test_check_shows_both_feedback_messages_and_their_cycles() -> None:
+    """Speed and joint angle in two messages: both listed with their own cycles; the
+    staleness timeout from the longer one."""
+    cfg = ROOT / "tests" / "data" / "articulated-split.yaml"
+    r = subprocess.run(
+        [sys.executable, "-m", "candrive", "check", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "feedback MACHINE_SPEED (0x110, 20 ms), MACHINE_JOINT (0x118, 50 ms): two messages" in (
+        r.stdout
+    )
+    assert "cycle 50 ms (the longest GenMsgCycleTime)" in r.stdout
+    assert "feedback timeout 0.25 s (derived: max(5 × 50 ms, 0.2 s))" in r.stdout
+    assert r.stdout.rstrip().endswith("OK")

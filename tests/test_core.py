@@ -36,6 +36,8 @@ CONFIGS = {
     "articulated": load_config(ROOT / "config" / "articulated.yaml"),
     # one message per wheel, 24-bit unsigned counters: the pairing rule's batch path
     "split": load_config(ROOT / "tests" / "data" / "exotic.yaml"),
+    # speed and joint angle in two messages (20 ms and 50 ms)
+    "articulated-split": load_config(ROOT / "tests" / "data" / "articulated-split.yaml"),
 }
 
 
@@ -48,7 +50,7 @@ def stream(kind: str, seed: int, n: int) -> list[tuple[RawFrame, int]]:
     rng = random.Random(seed)
     out: list[tuple[RawFrame, int]] = []
     t = 1_000_000
-    diff = kind != "articulated"
+    diff = not kind.startswith("articulated")
     mask = (1 << codec.kind.counter_bits) - 1 if diff else 0  # type: ignore[attr-defined]
     cl = cr = mask - 5_000 if diff else 0
     for _ in range(n):
@@ -63,6 +65,8 @@ def stream(kind: str, seed: int, n: int) -> list[tuple[RawFrame, int]]:
                 frames = peer.encode_counts(cl & mask, cr & mask)
             else:
                 frames = peer.encode_machine_state(rng.uniform(-2, 2), rng.uniform(-0.7, 0.7))
+                if len(frames) > 1 and rng.random() < 0.7:  # two messages: one of them
+                    frames = [rng.choice(frames)]
         elif r < 0.85:
             frames = peer.encode_goal(rng.uniform(-3, 3), rng.uniform(-3, 3), 0.5)
         elif r < 0.88:
@@ -333,3 +337,61 @@ def test_another_node_on_our_ids_is_a_warning(caplog: pytest.LogCaptureFixture) 
     (line,) = [r.getMessage() for r in caplog.records]
     assert "WHEEL_SPEED_CMD (0x200)" in line and "second candrive" in line
     assert core.snapshot(3.0).frames["own_output"] == 100
+
+
+SPLIT = CONFIGS["articulated-split"]
+
+
+def split_frames(core: DriveCore, t0: float, t1: float, *, speed: bool, joint: bool) -> float:
+    """MACHINE_SPEED every 20 ms and MACHINE_JOINT every 50 ms from ``t0`` to ``t1`` (s),
+    received at their timestamps, the core ticking at 50 Hz; returns ``t1``."""
+    peer = Peer(core.codec)
+    (sp,) = peer.encode({"speed": 0.5})
+    (jo,) = peer.encode({"joint_angle": 0.1})
+    k = round(t0 * 1000)
+    while k < round(t1 * 1000):
+        now = k / 1000
+        for f, on, every in ((sp, speed, 20), (jo, joint, 50)):
+            if on and k % every == 0:
+                core.receive([(RawFrame(f.arbitration_id, f.data), k * 1000, now)])
+        if k % 20 == 0:
+            core.tick(now)
+        k += 1
+    return t1
+
+
+def test_split_feedback_needs_both_messages_before_goals() -> None:
+    core = DriveCore(SPLIT, load_codec(SPLIT))
+    split_frames(core, 1.0, 1.5, speed=True, joint=False)
+    assert not core.has_feedback and core.warnings(1.5) & Warn.NO_FEEDBACK_YET
+    core.receive(
+        [
+            (RawFrame(f.arbitration_id, f.data), 1_500_000, 1.5)
+            for f in Peer(core.codec).encode_goal(5.0, 0.0, 0.0)
+        ]
+    )
+    assert core.counters.goals_refused == 1
+    split_frames(core, 1.5, 1.6, speed=True, joint=True)
+    assert core.has_feedback and core.snapshot(1.6).frames["feedback"] == 25 + 5 + 2
+    assert core.faults == Fault.NONE
+
+
+@pytest.mark.parametrize("silent", ["MACHINE_SPEED", "MACHINE_JOINT"])
+def test_split_feedback_is_stale_when_either_message_is(
+    silent: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Staleness per message: the other message still arriving does not hide it."""
+    core = DriveCore(SPLIT, load_codec(SPLIT))
+    split_frames(core, 1.0, 2.0, speed=True, joint=True)
+    assert core.has_feedback and core.faults == Fault.NONE
+    last = core.snapshot(2.0).last_feedback_rx_s
+    assert last is not None and 1.94 <= last < 2.0  # the joint message, the least recent
+    with caplog.at_level(logging.ERROR, logger="candrive.core"):
+        split_frames(
+            core, 2.0, 3.0, speed=silent != "MACHINE_SPEED", joint=silent != "MACHINE_JOINT"
+        )
+    assert core.faults & Fault.STALE_FEEDBACK
+    (line,) = [r.getMessage() for r in caplog.records if "stale" in r.getMessage()]
+    assert f"no {silent} for" in line
+    # the timeout is max(5 × the longer cycle, 0.2 s) = 0.25 s after the message's last frame
+    assert core.timeout_s == 0.25

@@ -4,6 +4,7 @@ the same codec the daemon uses; and the registry the config resolves kinds from.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from candrive.codec.peer import Peer
 from candrive.codec.roles import load_codec
 from candrive.configfile import load_config
+from candrive.errors import ConfigError
 from candrive.frames import FrameClass, RawFrame
 from candrive.kinds import KINDS, Imperfections, RobotKind, kind_of
 from candrive.kinds.articulated import Articulated
@@ -23,6 +25,7 @@ CONFIGS = {
     "differential": ROOT / "config" / "diffdrive.yaml",
     "articulated": ROOT / "config" / "articulated.yaml",
     "split": ROOT / "tests" / "data" / "exotic.yaml",
+    "articulated-split": ROOT / "tests" / "data" / "articulated-split.yaml",
 }
 
 
@@ -46,20 +49,21 @@ def test_plant_frames_decode_back_to_the_plants_values(name: str) -> None:
     plant = kind.plant(kind.plant_params(cfg, Imperfections(counter_start=12345)), Pose(0, 0, 0))
     odo = kind.make_odometry(cfg, Pose(0.0, 0.0, 0.0))
     plant.advance(0.5)
-    due = plant.feedback_due()
-    assert due is not None
-    stamp, values = due
     outcomes = []
-    for f in kind.plant_frames(peer, values):
-        cls, payload = codec.classify(RawFrame(f.arbitration_id, f.data))
-        assert cls is FrameClass.FEEDBACK
-        outcomes.append(kind.feed(odo, round(stamp * 1e6), payload))
+    due = plant.feedback_due()
+    while due is not None and Outcome.UPDATE not in outcomes:  # two messages: both of them
+        stamp, values = due
+        for f in kind.plant_frames(peer, values):
+            cls, payload = codec.classify(RawFrame(f.arbitration_id, f.data))
+            assert cls is FrameClass.FEEDBACK
+            outcomes.append(kind.feed(odo, round(stamp * 1e6), payload))
+        due = plant.feedback_due()
     assert outcomes[-1] is Outcome.UPDATE
     if isinstance(kind, Differential):
         m = 1 << kind.counter_bits
         assert [v % m for v in odo.last_raw()] == [int(v) % m for v in values]
     else:
-        assert kind.joint_angle(odo) == pytest.approx(values[1], abs=1e-4)
+        assert kind.joint_angle(odo) == pytest.approx(plant.measured()[1], abs=1e-4)
 
 
 def _decoded(peer: Peer, raws: dict[str, Any] | None) -> dict[str, float | None]:
@@ -116,3 +120,35 @@ def test_controller_parameters_come_from_the_config() -> None:
     assert p.v_ahead_mps == cfg.control.v_ahead_mps
     d = Differential.controller_params(load_config(CONFIGS["differential"]))
     assert d.wheel_separation_m == 0.4
+
+
+def test_split_plant_sends_each_message_at_its_own_cycle() -> None:
+    """MACHINE_SPEED every 20 ms and MACHINE_JOINT every 50 ms, as the DBC says."""
+    cfg = load_config(CONFIGS["articulated-split"])
+    codec = load_codec(cfg)
+    kind, peer = codec.kind, Peer(codec)
+    plant = kind.plant(kind.plant_params(cfg, Imperfections()), Pose(0, 0, 0))
+    sent: dict[int, list[float]] = {}
+    t = 0.0
+    while t < 1.0 - 1e-9:
+        t = min(plant.next_feedback_t, 1.0)
+        plant.advance(t)
+        while (due := plant.feedback_due()) is not None:
+            for f in kind.plant_frames(peer, due[1]):
+                sent.setdefault(f.arbitration_id, []).append(due[0])
+    assert {k: len(v) for k, v in sent.items()} == {0x110: 50, 0x118: 20}
+    assert plant.sent_frames == 70
+
+
+def test_split_feedback_messages_need_two_frame_id_values(tmp_path: Path) -> None:
+    dbc = (ROOT / "tests" / "data" / "articulated-split.dbc").read_text()
+    (tmp_path / "two.dbc").write_text(
+        dbc.replace("BO_ 280 MACHINE_JOINT", "BO_ 2147483920 MACHINE_JOINT").replace(
+            "BO_ 280 ", "BO_ 2147483920 "
+        )
+    )
+    y = (ROOT / "tests" / "data" / "articulated-split.yaml").read_text()
+    (tmp_path / "c.yaml").write_text(y.replace("articulated-split.dbc", "two.dbc"))
+    with pytest.raises(ConfigError) as e:
+        load_codec(load_config(tmp_path / "c.yaml"))
+    assert e.value.where == "can.signals.joint_angle" and "two frame ID values" in str(e.value)

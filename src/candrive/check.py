@@ -44,13 +44,21 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
     )
     w(f"robot    {kind.name}\n")
     fb = [rm[n] for n in kind.feedback_roles]
-    msgs = sorted({(r.message.frame_id, r.message.name) for r in fb})
+    msgs = sorted({(r.message.frame_id, r.message.name, r.message.cycle_time) for r in fb})
     how = kind.feedback_layout()
-    w(f"feedback {', '.join(f'{n} (0x{i:03X})' for i, n in msgs)}: {how}\n")
+    if len(msgs) > 1:  # each message with its own cycle
+        listed = ", ".join(
+            f"{n} (0x{i:03X}, {f'{c:g} ms' if c else 'no GenMsgCycleTime'})" for i, n, c in msgs
+        )
+    else:
+        listed = ", ".join(f"{n} (0x{i:03X})" for i, n, _ in msgs)
+    w(f"feedback {listed}: {how}\n")
     src = (
         "control.feedback_cycle_s"
         if cfg.control.feedback_cycle_s is not None
         else "GenMsgCycleTime"
+        if len(msgs) == 1
+        else "the longest GenMsgCycleTime"
     )
     w(f"         cycle {rm.feedback_cycle_s * 1e3:g} ms ({src})\n")
     if cfg.control.feedback_timeout_s is not None:

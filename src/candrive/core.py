@@ -52,7 +52,7 @@ from candrive.frames import (
 )
 from candrive.intake import Intake
 from candrive.kinematics import Pose
-from candrive.odometry import Outcome
+from candrive.odometry import OUT_OK, Outcome
 from candrive.throttle import LogThrottle
 
 log = logging.getLogger(__name__)
@@ -123,6 +123,8 @@ class Snapshot:
     warnings: Warn
     goals_reached: int
     has_feedback: bool
+    # when the feedback message heard from least recently was last accepted (what
+    # staleness judges; with one feedback message, its last accepted frame)
     last_feedback_rx_s: float | None
     frames: dict[str, int]
     rejected: int
@@ -147,7 +149,20 @@ class DriveCore:
         self._ctl = self.kind.make_controller(self.cfg)
         self.period_s = 1.0 / self.cfg.control.command_rate_hz
         self.timeout_s = self.codec.roles.feedback_timeout_s
-        self._last_fb_rx: float | None = None
+        self._last_fb_rx: float | None = None  # any feedback message's last accepted frame
+        # per feedback message (kind.feedback_messages), its last accepted frame: feedback
+        # is stale when any of them is (docs/protocol.md, "Status values")
+        self._fb_names = [
+            next(
+                r.message.name
+                for r in self.codec.roles.roles.values()
+                if (r.message.frame_id, r.message.is_extended_frame) == key
+            )
+            for key in self.kind.feedback_messages
+        ]
+        self._fb_rx: list[float | None] = [None] * len(self._fb_names)
+        self._split = len(self._fb_names) > 1
+        self._has_feedback = False
         self._last_tick: float | None = None
         self._warn_until: dict[Warn, float] = {}
         self._due: dict[str, float] = {}
@@ -165,7 +180,39 @@ class DriveCore:
     # ------------------------------------------------------------------ state
     @property
     def has_feedback(self) -> bool:
-        return self._last_fb_rx is not None
+        """Every feedback message has delivered an accepted frame."""
+        return self._has_feedback
+
+    def _oldest_feedback(self) -> tuple[float, str] | None:
+        """The least recently heard feedback message's last accepted frame (a message
+        never heard counts from the first feedback of any), and its name."""
+        first = self._last_fb_rx
+        if first is None:
+            return None
+        if not self._split:
+            return first, self._fb_names[0]
+        return min(
+            (first if t is None else t, name)
+            for t, name in zip(self._fb_rx, self._fb_names, strict=True)
+        )
+
+    def _heard(self, rx_s: float) -> None:
+        """Accepted feedback (one message) received at ``rx_s``."""
+        if not self._split:
+            self._has_feedback = True
+        self._last_fb_rx = rx_s
+
+    def _heard_each(self, rx_s: Any, accepted: Any, p0: Any, p1: Any) -> None:
+        """Two or more feedback messages: each message's last accepted frame among
+        these (``accepted``: a mask over the payloads)."""
+        which = np.asarray(self.kind.feedback_message(np.asarray(p0), np.asarray(p1)))
+        ok = np.asarray(accepted, bool)
+        for m in range(len(self._fb_rx)):
+            rows = np.flatnonzero(ok & (which == m))
+            if rows.shape[0]:
+                self._fb_rx[m] = float(rx_s[int(rows[-1])])
+        if not self._has_feedback and all(t is not None for t in self._fb_rx):
+            self._has_feedback = True
 
     @property
     def pose(self) -> Pose:
@@ -222,7 +269,7 @@ class DriveCore:
             warnings=self.warnings(now),
             goals_reached=self._ctl.goals_reached,
             has_feedback=self.has_feedback,
-            last_feedback_rx_s=self._last_fb_rx,
+            last_feedback_rx_s=None if (o := self._oldest_feedback()) is None else o[0],
             frames=self._intake.frames.as_dict(),
             rejected=self._intake.frames.rejected,
             gaps=odo.stats.gaps,
@@ -294,31 +341,41 @@ class DriveCore:
                 )
             )
             return
-        _res, _ok, glitches, _nn, last_ok = self._intake.feed_arrays(t_us, p0, p1)
+        res, _ok, glitches, _nn, last_ok = self._intake.feed_arrays(t_us, p0, p1)
         if last_ok >= 0:
-            self._last_fb_rx = float(rx_s[last_ok])
+            self._heard(float(rx_s[last_ok]))
+            if self._split:
+                self._heard_each(rx_s, res.frame_outcomes == OUT_OK, p0, p1)
         if glitches:
             self._warn(Warn.GLITCH, float(rx_s[-1]))
 
     def _feedback_run(self, run: list[tuple[int, Any, float]]) -> None:
         last_ok = -1
         glitch_at: float | None = None
+        accepted: Any = None  # per frame, for the per-message tracking
         if len(run) < BATCH_MIN:  # the batch path's set-up would cost more
             feed = self._intake.feed_feedback
+            accepted = [False] * len(run)
             for i, (t, p, rx) in enumerate(run):
                 cls, outcome = feed(t, p)
                 if outcome in _ACCEPTED:
                     last_ok = i
+                    accepted[i] = True
                 elif cls is FrameClass.GLITCH:
                     glitch_at = rx
         else:
-            _res, _ok, glitches, _nn, last_ok = self._intake.feed_run(
+            res, _ok, glitches, _nn, last_ok = self._intake.feed_run(
                 [r[0] for r in run], [r[1] for r in run]
             )
+            accepted = res.frame_outcomes == OUT_OK
             if glitches:
                 glitch_at = run[-1][2]
         if last_ok >= 0:
-            self._last_fb_rx = run[last_ok][2]
+            self._heard(run[last_ok][2])
+            if self._split:
+                self._heard_each(
+                    [r[2] for r in run], accepted, [r[1][0] for r in run], [r[1][1] for r in run]
+                )
         if glitch_at is not None:
             self._warn(Warn.GLITCH, glitch_at)
 
@@ -440,15 +497,18 @@ class DriveCore:
         ctl = self._ctl
         pose = self.pose
         self._watch_first_feedback(now)
-        if self._last_fb_rx is not None:
-            stale = now - self._last_fb_rx > self.timeout_s
+        oldest = self._oldest_feedback()
+        if oldest is not None:
+            last_rx, name = oldest
+            stale = now - last_rx > self.timeout_s
             if stale and not self._stale:
                 self._log.at(
                     now,
                     "stale",
                     logging.ERROR,
-                    "feedback stale: none for %.3f s",
-                    now - self._last_fb_rx,
+                    "feedback stale: no %s for %.3f s",
+                    name,
+                    now - last_rx,
                 )
                 ctl.fault(Fault.STALE_FEEDBACK, now, pose, persistent=True)
             elif not stale and self._stale:

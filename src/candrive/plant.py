@@ -243,7 +243,9 @@ class ArticulatedPlantParams:
     joint_quantum_rad: float = 0.0001
     speed_scale: float = 1.0  # true speed = reported speed × this (what calibration finds)
     watchdog_s: float = 0.25
-    feedback_period_s: float = 0.02
+    feedback_period_s: float = 0.02  # the speed's message (with one message, both values)
+    # the joint angle's own message and period; None: it comes with the speed
+    joint_feedback_period_s: float | None = None
     drop_prob: float = 0.0
     jitter_s: float = 0.0
     step_s: float = 0.001
@@ -256,6 +258,8 @@ class ArticulatedPlant(_Reports):
 
     θ̇_front = (v·sin φ + b·φ̇) / (a·cos φ + b), the front-axle midpoint moving at v.
     A speed set-point and a joint set-point come in (``None`` = HOLD: keep the joint).
+    The measurements go out in one message, or with ``joint_feedback_period_s`` in two,
+    each on its own schedule (drops and jitter apply to each).
     """
 
     p: ArticulatedPlantParams
@@ -275,6 +279,29 @@ class ArticulatedPlant(_Reports):
             self.p.jitter_s,
             random.Random(self.p.seed + 1),
         )
+        jp = self.p.joint_feedback_period_s
+        self.joint_schedule = (
+            None
+            if jp is None
+            else FeedbackSchedule(
+                jp, self.p.drop_prob, self.p.jitter_s, random.Random(self.p.seed + 2)
+            )
+        )
+
+    @property
+    def next_feedback_t(self) -> float:
+        js = self.joint_schedule
+        return self.schedule.next_t if js is None else min(self.schedule.next_t, js.next_t)
+
+    @property
+    def sent_frames(self) -> int:
+        js = self.joint_schedule
+        return self.schedule.sent + (0 if js is None else js.sent)
+
+    @property
+    def dropped_frames(self) -> int:
+        js = self.joint_schedule
+        return self.schedule.dropped + (0 if js is None else js.dropped)
 
     def command(self, t: float, speed_mps: float, joint_rad: float | None) -> None:
         self._queue.append((t + self.p.latency_s, speed_mps, joint_rad))
@@ -331,10 +358,19 @@ class ArticulatedPlant(_Reports):
             round(self.phi / p.joint_quantum_rad) * p.joint_quantum_rad,
         )
 
-    def feedback_due(self) -> tuple[float, tuple[float, float]] | None:
-        """If a feedback frame is due now: (reported timestamp, measurements), else None."""
+    def feedback_due(self) -> tuple[float, tuple[float | None, float | None]] | None:
+        """If a feedback frame is due now: (reported timestamp, measurements), else None.
+        With two messages one of the measurements is None (not in this message); when
+        both are due, the speed's comes first and the joint angle's at the next call."""
         stamp = self.schedule.due(self.t)
-        return None if stamp is None else (stamp, self.measured())
+        js = self.joint_schedule
+        if js is None:
+            return None if stamp is None else (stamp, self.measured())
+        v, j = self.measured()
+        if stamp is not None:
+            return stamp, (v, None)
+        stamp = js.due(self.t)
+        return None if stamp is None else (stamp, (None, j))
 
 
 def diff_plant_params(robot: RobotGeometry, **plant: Any) -> DiffPlantParams:

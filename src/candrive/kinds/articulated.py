@@ -38,7 +38,13 @@ class MachineCommandSample:
 
 
 class Articulated(RobotKind):
-    """MACHINE_STATE (speed, joint angle) in; MACHINE_CMD out, the joint held at zero."""
+    """MACHINE_STATE (speed, joint angle; or speed and joint angle in two messages, each
+    at its own cycle) in; MACHINE_CMD out, the joint held at zero.
+
+    With two messages a payload carries one value and NaN for the other (not in this
+    frame), per frame and over arrays alike; the odometry's two-message path holds each
+    value until its message brings the next (docs/protocol.md, "Articulated integration").
+    """
 
     name = "articulated"
     feedback_roles = ("speed", "joint_angle")
@@ -75,12 +81,13 @@ class Articulated(RobotKind):
 
     @classmethod
     def check_roles(cls, roles: Mapping[str, Role], cfg: Config) -> list[str]:
-        if roles["speed"].frame_id != roles["joint_angle"].frame_id:
+        sm, jm = roles["speed"].message, roles["joint_angle"].message
+        if sm.name != jm.name and sm.frame_id == jm.frame_id:
             raise _role_error(
                 cfg,
                 "joint_angle",
-                "speed and joint_angle must be in one message (the zero-order hold pairs "
-                "them per frame)",
+                f"{jm.name} has the frame ID value of {sm.name} (0x{sm.frame_id:X}); speed and "
+                "joint_angle in two messages need two frame ID values",
             )
         r = cfg.robot
         _check_carries(
@@ -97,8 +104,15 @@ class Articulated(RobotKind):
         super().__init__(cfg, roles)
         sr, jr = roles["speed"], roles["joint_angle"]
         self._msg = sr.message
-        self._dec = FastDecoder(sr.message, [sr.signal.name, jr.signal.name])
-        self.decoders = {sr.frame_id: self._dec}
+        self._jmsg = jr.message
+        self.split = self.per_message_feedback
+        if self.split:
+            self._dec = FastDecoder(sr.message, [sr.signal.name])
+            self._jdec = FastDecoder(jr.message, [jr.signal.name])
+            self.decoders = {sr.frame_id: self._dec, jr.frame_id: self._jdec}
+        else:
+            self._dec = FastDecoder(sr.message, [sr.signal.name, jr.signal.name])
+            self.decoders = {sr.frame_id: self._dec}
         self._sr, self._jr = sr, jr
         # speed in candrive units = raw·speed_scale + speed_offset
         self.speed_scale = sr.signal.scale / sr.k
@@ -116,6 +130,8 @@ class Articulated(RobotKind):
 
     # ---------------------------------------------------------------- feedback
     def feedback_handlers(self) -> dict[tuple[int, bool], tuple[int, Handler]]:
+        if self.split:
+            return self._split_handlers()
         raw = self._dec.raw
         js, jo = self._jr.signal.scale, self._jr.signal.offset
         jk, jc = self._jr.k, self._jr.c
@@ -133,9 +149,52 @@ class Articulated(RobotKind):
         m = self._msg
         return {(m.frame_id, m.is_extended_frame): (m.length, handle)}
 
+    def _split_handlers(self) -> dict[tuple[int, bool], tuple[int, Handler]]:
+        """Speed and joint angle in two messages: (speed raw, NaN) and (NaN, φ)."""
+        sraw, jraw_of = self._dec.raw, self._jdec.raw
+        js, jo = self._jr.signal.scale, self._jr.signal.offset
+        jk, jc = self._jr.k, self._jr.c
+        fb, oor = FrameClass.FEEDBACK, FrameClass.OUT_OF_RANGE
+        isfinite = math.isfinite
+        nan = math.nan
+
+        def speed(data: bytes | bytearray) -> Decoded:
+            (sp,) = sraw(data)
+            sp = float(sp)  # the payload's fields are floats: NaN marks the absent one
+            if not isfinite(sp):
+                return oor, None
+            return fb, (sp, nan)
+
+        def joint(data: bytes | bytearray) -> Decoded:
+            (j,) = jraw_of(data)
+            phi = ((j * js + jo) - jc) / jk
+            if not abs(phi) < HALF_PI:
+                return oor, None
+            return fb, (nan, phi)
+
+        m, jm = self._msg, self._jmsg
+        return {
+            (m.frame_id, m.is_extended_frame): (m.length, speed),
+            (jm.frame_id, jm.is_extended_frame): (jm.length, joint),
+        }
+
+    def feedback_layout(self) -> str:
+        if self.split:
+            return (
+                "two messages (speed, joint angle): each frame an event, its value held "
+                "until its message's next, as docs/protocol.md says"
+            )
+        return "one message"
+
+    def feedback_message(self, p0: Any, p1: Any) -> Any:
+        # the speed message is the first feedback message, the joint angle's the second
+        return np.isnan(p1).astype(np.int64) ^ 1 if self.split else np.zeros_like(p1, np.int64)
+
     def feedback_batch(
         self, ident: npt.NDArray[np.int64], data8: npt.NDArray[np.uint8]
     ) -> tuple[Any, Any, npt.NDArray[np.bool_]]:
+        if self.split:
+            return self._split_batch(ident, data8)
         sp, jraw = self._dec.raw_batch(data8)
         jr = self._jr
         phi = ((jraw * jr.signal.scale + jr.signal.offset) - jr.c) / jr.k
@@ -144,6 +203,28 @@ class Articulated(RobotKind):
         if self._jr.signal.is_float or self._sr.signal.is_float:
             bad |= ~np.isfinite(sp.astype(np.float64))
         return sp, phi, bad
+
+    def _split_batch(
+        self, ident: npt.NDArray[np.int64], data8: npt.NDArray[np.uint8]
+    ) -> tuple[Any, Any, npt.NDArray[np.bool_]]:
+        """:meth:`_split_handlers` over arrays: NaN in the field a row does not carry."""
+        n = ident.shape[0]
+        p0 = np.full(n, np.nan)
+        p1 = np.full(n, np.nan)
+        bad = np.zeros(n, bool)
+        rows = ident == self._msg.frame_id
+        (sp,) = self._dec.raw_batch(data8[rows])
+        sp = sp.astype(np.float64)
+        p0[rows] = sp
+        bad[rows] = ~np.isfinite(sp)
+        rows = ident == self._jmsg.frame_id
+        (jraw,) = self._jdec.raw_batch(data8[rows])
+        jr = self._jr
+        phi = ((jraw * jr.signal.scale + jr.signal.offset) - jr.c) / jr.k
+        p1[rows] = phi
+        with np.errstate(invalid="ignore"):
+            bad[rows] = ~(np.abs(phi) < HALF_PI)
+        return p0, p1, bad
 
     def calibration_values(self, cfg: Config) -> dict[str, float]:
         r = cfg.robot
@@ -173,9 +254,13 @@ class Articulated(RobotKind):
         )
 
     def feed(self, odometry: Any, t_us: int, payload: Any) -> Outcome:
+        if self.split:
+            return odometry.feed_split(t_us, payload[0], payload[1])  # type: ignore[no-any-return]
         return odometry.feed(t_us, payload[0], payload[1])  # type: ignore[no-any-return]
 
     def feed_arrays(self, odometry: Any, t_us: Any, p0: Any, p1: Any) -> BatchResult:
+        if self.split:
+            return odometry.feed_split_batch(t_us, p0, p1)  # type: ignore[no-any-return]
         return odometry.feed_batch(t_us, p0, p1)  # type: ignore[no-any-return]
 
     # ---------------------------------------------------------------- control
@@ -248,6 +333,12 @@ class Articulated(RobotKind):
     # ---------------------------------------------------------------- simulation
     def plant_params(self, cfg: Config, imp: Imperfections) -> ArticulatedPlantParams:
         r = cfg.robot
+        cycle = self.roles.feedback_cycle_s
+        speed_s, joint_s = cycle, None
+        if self.split:  # each message at its own GenMsgCycleTime
+            sc, jc = self._msg.cycle_time, self._jmsg.cycle_time
+            speed_s = sc / 1000.0 if sc else cycle
+            joint_s = jc / 1000.0 if jc else cycle
         return articulated_plant_params(
             r,
             latency_s=imp.latency_s,
@@ -256,7 +347,8 @@ class Articulated(RobotKind):
             tau_joint_s=imp.tau_joint_s,
             max_joint_rate_radps=r.max_joint_rate_radps,
             speed_scale=r.speed_scale,
-            feedback_period_s=self.roles.feedback_cycle_s,
+            feedback_period_s=speed_s,
+            joint_feedback_period_s=joint_s,
             drop_prob=imp.drop_prob,
             jitter_s=imp.jitter_s,
             step_s=imp.step_s,
@@ -267,7 +359,11 @@ class Articulated(RobotKind):
         return ArticulatedPlant(params, pose=start)
 
     def plant_frames(self, peer: Any, values: Any) -> list[Any]:
-        return peer.encode_machine_state(values[0], values[1])  # type: ignore[no-any-return]
+        speed, joint = values
+        if speed is None or joint is None:  # two messages: the one that is due
+            one = {"speed": speed} if joint is None else {"joint_angle": joint}
+            return peer.encode(one)  # type: ignore[no-any-return]
+        return peer.encode_machine_state(speed, joint)  # type: ignore[no-any-return]
 
     def plant_command(self, plant: Any, t: float, command: Mapping[str, float | None]) -> bool:
         speed = command.get("speed_cmd")

@@ -106,7 +106,23 @@ class RobotKind(ABC):
     @property
     def per_message_feedback(self) -> bool:
         """The feedback roles are in more than one message."""
-        return len({self.roles[n].frame_id for n in self.feedback_roles}) > 1
+        return len(self.feedback_messages) > 1
+
+    @property
+    def feedback_messages(self) -> tuple[tuple[int, bool], ...]:
+        """The feedback messages' (frame ID, extended), in the order of
+        :attr:`feedback_roles`."""
+        keys: list[tuple[int, bool]] = []
+        for n in self.feedback_roles:
+            m = self.roles[n].message
+            if (m.frame_id, m.is_extended_frame) not in keys:
+                keys.append((m.frame_id, m.is_extended_frame))
+        return tuple(keys)
+
+    def feedback_message(self, p0: Any, p1: Any) -> Any:
+        """Which of :attr:`feedback_messages` decoded payloads came from (an index, or
+        an int64 array of them for arrays of payloads)."""
+        return np.zeros_like(p0, np.int64)
 
     def feedback_layout(self) -> str:
         """How the feedback arrives, for ``candrive check``."""

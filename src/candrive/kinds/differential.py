@@ -168,6 +168,10 @@ class Differential(RobotKind):
             )
         return out
 
+    def feedback_message(self, p0: Any, p1: Any) -> Any:
+        # two messages: the payload's first field is the side, left (0) first
+        return np.asarray(p0, np.int64) if self.per_message_feedback else np.zeros_like(p0)
+
     def feedback_batch(
         self, ident: npt.NDArray[np.int64], data8: npt.NDArray[np.uint8]
     ) -> tuple[Any, Any, npt.NDArray[np.bool_]]:
