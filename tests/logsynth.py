@@ -187,6 +187,127 @@ def reference_articulated(
         return {"x": float(x), "y": float(y), "theta": float(th_w), "distance_m": float(dist)}
 
 
+def machine_speed(speed_raw: int) -> bytes:
+    """MACHINE_SPEED of tests/data/articulated-split.dbc (8 bytes)."""
+    return (speed_raw & 0xFFFF).to_bytes(2, "little") + bytes(6)
+
+
+def machine_joint(joint_raw: int) -> bytes:
+    """MACHINE_JOINT of tests/data/articulated-split.dbc (4 bytes)."""
+    return (joint_raw & 0xFFFF).to_bytes(2, "little") + bytes(2)
+
+
+SPEED, JOINT = "speed", "joint"
+
+
+def art_split_events(seed: int, seconds: float, timeout_us: int) -> list[tuple[int, str, int]]:
+    """Speed every 20 ms and the joint angle every 50 ms (each ±1.5 ms of jitter), as
+    two ECUs send them, in time order: (t_us, SPEED or JOINT, raw).  One gap where both
+    fall silent, and a stretch where only the joint message does (its held value grows
+    older than the timeout)."""
+    rng = random.Random(seed)
+    end = T0_US + round(seconds * 1e6)
+    gap = (T0_US + (end - T0_US) // 3, T0_US + (end - T0_US) // 3 + timeout_us + 80_000)
+    mute = (T0_US + 2 * (end - T0_US) // 3, T0_US + 2 * (end - T0_US) // 3 + 3 * timeout_us)
+    out: list[tuple[int, str, int]] = []
+    v = 0.0
+    for k in itertools.count():
+        t = T0_US + k * 20_000 + rng.randrange(-1500, 1500)
+        if t > end:
+            break
+        v = max(-500.0, min(2500.0, v + rng.uniform(-40, 60)))
+        if not gap[0] <= t < gap[1]:
+            out.append((t, SPEED, round(v)))
+    j = 0.0
+    for k in itertools.count():
+        t = T0_US + 7_000 + k * 50_000 + rng.randrange(-1500, 1500)
+        if t > end:
+            break
+        j = max(-7000.0, min(7000.0, j + rng.uniform(-300, 300)))
+        if not (gap[0] <= t < gap[1] or mute[0] <= t < mute[1]):
+            out.append((t, JOINT, round(j)))
+    out.sort(key=lambda e: e[0])
+    return out
+
+
+def reference_articulated_split(
+    events: list[tuple[int, str, int]],
+    a: float,
+    b: float,
+    speed_scale: float,
+    joint_scale: float,
+    timeout_us: int,
+    joint_rate_correction: bool,
+) -> dict[str, float]:
+    """The two-message rule (docs/protocol.md) on time-ordered events, in 40-digit
+    arithmetic: each event integrates the interval since the previous one with the
+    values held before it (unless either is older than the timeout), then holds its
+    own value; the first event holding both is the baseline.  The arc is the ICC
+    rotation of seed Appendix 1, with Δθ from the held φ (plus b·Δφ with the
+    correction)."""
+    with mpmath.workdps(40):
+        A, B = mpmath.mpf(a), mpmath.mpf(b)
+        x = y = th = dist = mpmath.mpf(0)
+        held: dict[str, tuple[int, int]] = {}  # signal → (t_us, raw)
+        t_prev: int | None = None
+        updates = gaps = 0
+        for t, which, raw in events:
+            if SPEED in held and JOINT in held:
+                (ts, v_raw), (tj, j_raw) = held[SPEED], held[JOINT]
+                assert t_prev is not None and t >= t_prev
+                updates += 1
+                if t - min(ts, tj) > timeout_us:
+                    gaps += 1
+                else:
+                    ds = (
+                        mpmath.mpf(v_raw * (t - t_prev))
+                        * mpmath.mpf(speed_scale)
+                        * mpmath.mpf("1e-6")
+                    )
+                    phi = mpmath.mpf(float(j_raw * joint_scale))
+                    phi1 = mpmath.mpf(float(raw * joint_scale)) if which == JOINT else phi
+                    w = ds * mpmath.sin(phi)  # [1], [4]: ω·δt = v·δt/r_f
+                    if joint_rate_correction:
+                        w += B * (phi1 - phi)
+                    w /= A * mpmath.cos(phi) + B
+                    dist += abs(ds)
+                    if w == 0:
+                        x += ds * mpmath.cos(th)
+                        y += ds * mpmath.sin(th)
+                    else:
+                        r = ds / w
+                        icx, icy = x - r * mpmath.sin(th), y + r * mpmath.cos(th)  # [3]
+                        x, y = (
+                            mpmath.cos(w) * (x - icx) - mpmath.sin(w) * (y - icy) + icx,  # [6]
+                            mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy,
+                        )  # [7]
+                        th += w  # [5]
+            elif len(held | {which: (t, raw)}) == 2:
+                updates += 1  # the baseline
+            held[which] = (t, raw)
+            t_prev = t
+        th_w = th - 2 * mpmath.pi * mpmath.floor((th + mpmath.pi) / (2 * mpmath.pi))
+        return {
+            "x": float(x),
+            "y": float(y),
+            "theta": float(th_w),
+            "distance_m": float(dist),
+            "updates": updates,
+            "gaps": gaps,
+        }
+
+
+def art_split_log_lines(events: list[tuple[int, str, int]], seed: int = 3) -> Iterator[Line]:
+    rng = random.Random(seed)
+    for t, which, raw in events:
+        if rng.random() < 0.2:
+            yield other_traffic(rng, t - 20_000)
+        if which == SPEED:
+            yield Line(t, 0x110, machine_speed(raw))
+        else:
+            yield Line(t, 0x118, machine_joint(raw))
+
+
 def other_traffic(rng: random.Random, t_us: int) -> Line:
     cid = rng.choice([0x0C1, 0x2A0, 0x3F5, 0x7DF, 0x123])
     return Line(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import itertools
 import json
 import math
@@ -28,11 +29,16 @@ from tests.logsynth import (
     Line,
     art_log_lines,
     art_motion,
+    art_split_events,
+    art_split_log_lines,
     diff_log_lines,
     diff_motion,
     enc_frame,
+    machine_joint,
+    machine_speed,
     machine_state,
     python_can_messages,
+    reference_articulated_split,
     wrapping_start,
     write_log,
 )
@@ -41,6 +47,7 @@ DIFF_CFG = ROOT / "config" / "diffdrive.yaml"
 ART_CFG = ROOT / "config" / "articulated.yaml"
 ART_SEED_CFG = ROOT / "tests" / "data" / "articulated-seed.yaml"  # the reference pose's odometry
 EXOTIC_CFG = ROOT / "tests" / "data" / "exotic.yaml"
+SPLIT_CFG = ROOT / "tests" / "data" / "articulated-split.yaml"  # speed 20 ms, joint 50 ms
 
 
 def run_json(capsys: pytest.CaptureFixture[str], *args: str) -> dict:
@@ -253,6 +260,90 @@ def test_fast_equals_reference_split_feedback(
     fast, _ = compare_paths(capsys, tmp_path, EXOTIC_CFG, [log])
     assert fast["frames"]["glitch"] > 0
     assert fast["updates"] > 2900
+
+
+def test_split_articulated_log_reproduces_the_two_message_reference(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Speed and joint angle from two ECUs at 20 ms and 50 ms, with a gap and the joint
+    message silent for a while: both paths give the mpmath reference within 1 µm."""
+    events = art_split_events(seed=21, seconds=120.0, timeout_us=250_000)
+    log = tmp_path / "split.log"
+    write_log(log, art_split_log_lines(events))
+    ref = reference_articulated_split(events, 1.5, 2.0, 0.001, 0.0001, 250_000, True)
+    monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 1 << 14)  # many chunk boundaries
+    fast, slow = compare_paths(capsys, tmp_path, SPLIT_CFG, [log])
+    for j in (fast, slow):
+        assert math.hypot(j["final_pose"]["x"] - ref["x"], j["final_pose"]["y"] - ref["y"]) <= 1e-6
+        assert abs(math.remainder(j["final_pose"]["theta"] - ref["theta"], 2 * math.pi)) <= 1e-9
+        assert j["updates"] == ref["updates"] and j["gaps"] == ref["gaps"]
+        assert math.isclose(j["distance_m"], ref["distance_m"], rel_tol=1e-9)
+        assert j["frames"]["feedback"] == len(events) and j["frames"]["non_monotonic"] == 0
+    assert ref["gaps"] > 10 and ref["distance_m"] > 100  # the silent joint: many
+
+
+@st.composite
+def split_log(draw: st.DrawFn) -> list[Line]:
+    """Two-message feedback as a log can hold it: any interleaving, equal timestamps,
+    late frames of either message (late in their own message, or only against the
+    other's), gaps, out-of-range joint angles, short frames and other traffic."""
+    t = T0_US
+    out: list[Line] = []
+    for _ in range(draw(st.integers(1, 150))):
+        t += draw(st.sampled_from([0, 0, 1, 5_000, 20_000, 20_000, 50_000, 400_000]))
+        tt = t - draw(st.sampled_from([0] * 10 + [1, 15_000, 60_000]))
+        r = draw(st.integers(0, 19))
+        if r < 9:
+            out.append(Line(tt, 0x110, machine_speed(draw(st.integers(-3000, 3000)))))
+        elif r < 17:
+            out.append(Line(tt, 0x118, machine_joint(draw(st.integers(-16000, 16000)))))
+        elif r == 17:
+            out.append(Line(tt, draw(st.sampled_from([0x110, 0x118])), bytes(1)))  # wrong DLC
+        elif r == 18:
+            out.append(Line(tt, 0x555, bytes(3)))
+        else:
+            out.append(Line(tt, 0x302, bytes(8)))  # SET_POSE to the origin, in its place
+    return out
+
+
+@settings(max_examples=40)
+@given(split_log(), st.sampled_from([1 << 9, 1 << 12, 1 << 20]))
+def test_fast_equals_reference_two_message_articulated(
+    tmp_path_factory: pytest.TempPathFactory, lines: list[Line], chunk: int
+) -> None:
+    """The numpy path (classify_arrays → feedback_batch → feed_split_batch) and the
+    reference path (frame by frame) agree class for class and row for row."""
+    tmp = tmp_path_factory.mktemp("split")
+    log = tmp / "mixed.log"
+    write_log(log, lines)
+    cfg = load_config(SPLIT_CFG)
+    out = {}
+    for fast in (True, False):
+        sink = replay_mod.RowSink(io.StringIO())
+        old = replay_mod.CHUNK_BYTES
+        replay_mod.CHUNK_BYTES = chunk
+        try:
+            r = replay_mod.Replayer(
+                cfg, replay_mod.load_codec(cfg), ReplayOptions(fast=fast), sink
+            ).run([log])
+        finally:
+            replay_mod.CHUNK_BYTES = old
+        out[fast] = (r, sink)
+    (fr, fs), (rr, rs) = out[True], out[False]
+    assert fr.fast_path and not rr.fast_path and fr.fallback_frames == 0
+    assert fr.frames == rr.frames and fr.updates == rr.updates and fr.gaps == rr.gaps
+    assert fr.final_pose.x == pytest.approx(rr.final_pose.x, abs=1e-9)
+    assert fr.final_pose.y == pytest.approx(rr.final_pose.y, abs=1e-9)
+    assert abs(math.remainder(fr.final_pose.theta - rr.final_pose.theta, 2 * math.pi)) <= 1e-9
+    assert fr.first_t_us == rr.first_t_us and fr.last_t_us == rr.last_t_us
+    assert math.isclose(fr.distance_m, rr.distance_m, rel_tol=1e-12, abs_tol=1e-12)
+    rows = [
+        [[float(v) for v in ln.split(",")] for ln in sink.csv.getvalue().splitlines()[1:]]
+        for sink in (fs, rs)
+    ]
+    assert len(rows[0]) == len(rows[1]) == fr.updates
+    for a, b in zip(*rows, strict=True):
+        assert a[0] == b[0] and abs(a[1] - b[1]) <= 1e-9 and abs(a[2] - b[2]) <= 1e-9
 
 
 def test_multiple_logs_carry_the_pose_with_a_new_baseline(
