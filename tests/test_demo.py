@@ -93,7 +93,12 @@ def test_demo_fast_json(kind: str, args: list[str]) -> None:
 
 
 def test_demo_default_tours_fast() -> None:
-    for extra in ([], ["--config", str(ROOT / "config" / "articulated.yaml")]):
+    split = ROOT / "tests" / "data" / "articulated-split.yaml"  # speed and joint: two messages
+    for extra in (
+        [],
+        ["--config", str(ROOT / "config" / "articulated.yaml")],
+        ["--config", str(split)],
+    ):
         rc, data, out = demo("--fast", "--json", *extra)
         assert rc == 0, out
         assert 3 <= len(data["goals"]) <= 4

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
+import math
 import os
 import socket
 import struct
@@ -705,3 +706,42 @@ def test_without_kernel_timestamps_frames_are_read_as_they_come(
     assert d.core.pose.x > 0.0
     # read on arrival: most reads found one frame (at the ticks alone, they would be 10)
     assert sum(1 for n in reads if n == 1) >= 60, reads
+
+
+def test_articulated_feedback_from_two_messages_reaches_a_goal(tmp_path: Path) -> None:
+    """Speed (20 ms) and joint angle (50 ms) in two messages from the sim node, each at
+    its own cycle: the daemon integrates both and drives the machine to a goal."""
+    import dataclasses
+
+    from candrive.codec.roles import load_codec
+    from candrive.configfile import load_config
+    from candrive.kinds import Imperfections
+    from tests.conftest import ROOT
+
+    cfg = load_config(ROOT / "tests" / "data" / "articulated-split.yaml")
+    cfg = dataclasses.replace(
+        cfg,
+        state=dataclasses.replace(cfg.state, file=tmp_path / "pose.json", interval_s=0.2),
+        control=dataclasses.replace(cfg.control, feedback_timeout_s=1.0),  # a loaded machine
+    )
+    kind = load_codec(cfg).kind
+    plant = kind.plant_params(cfg, Imperfections(latency_s=0.02, tau_s=0.1, max_accel_mps2=1.0))
+
+    async def body() -> None:
+        async with running(cfg, plant=plant) as (daemon, node, host):
+            assert await wait_for(lambda: daemon.core.has_feedback, 10)
+            t0 = host.goal(8.0, 1.0, 0.2)
+            assert await wait_for(lambda: daemon.core.controller.goals_reached == 1, 60)
+            t1 = time.monotonic()
+            n_speed = len(host.frames(0x110, t0)) - len(host.frames(0x110, t1))
+            n_joint = len(host.frames(0x118, t0)) - len(host.frames(0x118, t1))
+            assert n_speed == pytest.approx((t1 - t0) / 0.02, rel=0.25)
+            assert n_joint == pytest.approx((t1 - t0) / 0.05, rel=0.25)
+            snap = daemon.core.snapshot(time.monotonic())
+            assert snap.frames["non_monotonic"] == 0 and snap.faults == Fault.NONE
+            p = daemon.core.pose
+            assert math.hypot(p.x - 8.0, p.y - 1.0) < cfg.control.position_tolerance_m + 0.01
+            truth = node.plant.pose
+            assert math.hypot(truth.x - p.x, truth.y - p.y) < 0.2
+
+    arun(body())
