@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
+import math
 import os
 import socket
 import struct
@@ -739,5 +740,45 @@ def test_j1939_machine_reaches_a_goal(tmp_path: Path) -> None:
             assert cmds and all(m.is_extended_id for _, m in cmds)
             assert host.frames(0x0CFF1027)  # the machine's feedback, the DBC's ID
             assert seen("command_input") >= 1
+
+    arun(body())
+
+
+def test_articulated_feedback_from_two_messages_reaches_a_goal(tmp_path: Path) -> None:
+    """Speed (20 ms) and joint angle (50 ms) in two messages from the sim node, each at
+    its own cycle: the daemon integrates both and drives the machine to a goal."""
+    import dataclasses
+
+    from candrive.codec.roles import load_codec
+    from candrive.configfile import load_config
+    from candrive.kinds import Imperfections
+    from tests.conftest import ROOT
+
+    cfg = load_config(ROOT / "tests" / "data" / "articulated-split.yaml")
+    cfg = dataclasses.replace(
+        cfg,
+        state=dataclasses.replace(cfg.state, file=tmp_path / "pose.json", interval_s=0.2),
+        control=dataclasses.replace(cfg.control, feedback_timeout_s=1.0),  # a loaded machine
+    )
+    kind = load_codec(cfg).kind
+    plant = kind.plant_params(cfg, Imperfections(latency_s=0.02, tau_s=0.1, max_accel_mps2=1.0))
+
+    async def body() -> None:
+        async with running(cfg, plant=plant) as (daemon, node, host):
+            assert await wait_for(lambda: daemon.core.has_feedback, 10)
+            t0 = host.goal(8.0, 1.0, 0.2)
+            assert await wait_for(lambda: daemon.core.controller.goals_reached == 1, 60)
+            t1 = time.monotonic()
+            n_speed = len(host.frames(0x110, t0)) - len(host.frames(0x110, t1))
+            n_joint = len(host.frames(0x118, t0)) - len(host.frames(0x118, t1))
+            # each message at its own cycle (20 ms, 50 ms): judged by their ratio, which a
+            # loaded machine's late wake-ups leave alone, not by the wall time
+            assert n_joint > 20 and n_speed / n_joint == pytest.approx(0.05 / 0.02, rel=0.2)
+            snap = daemon.core.snapshot(time.monotonic())
+            assert snap.frames["non_monotonic"] == 0 and snap.faults == Fault.NONE
+            p = daemon.core.pose
+            assert math.hypot(p.x - 8.0, p.y - 1.0) < cfg.control.position_tolerance_m + 0.01
+            truth = node.plant.pose
+            assert math.hypot(truth.x - p.x, truth.y - p.y) < 0.2
 
     arun(body())
