@@ -136,6 +136,17 @@ def test_several_dbc_files_are_merged_in_order(tmp_path: Path) -> None:
     assert "vendor.dbc" in text and "candrive.dbc" in text and text.endswith("OK\n")
 
 
+def test_the_nodes_of_every_file_count(tmp_path: Path) -> None:
+    """cantools' merge keeps only the last file's nodes: our node, named only in the
+    vendor's file, must still be found, and ``check`` lists the nodes of both."""
+    vendor, ours = _split_dbc(tmp_path)
+    vendor.write_text(vendor.read_text().replace("BU_: DRIVE HOST CANDRIVE", "BU_: DRIVE CANDRIVE"))
+    ours.write_text(ours.read_text().replace("BU_: DRIVE HOST CANDRIVE", "BU_: HOST"))
+    path = write_config(tmp_path, edit={"can.dbc": [str(vendor), str(ours)]})
+    rm = load_codec(load_config(path)).roles
+    assert rm.nodes == ("DRIVE", "CANDRIVE", "HOST")
+
+
 def test_the_same_message_in_two_files_names_both(tmp_path: Path) -> None:
     vendor, _ = _split_dbc(tmp_path)
     twice = tmp_path / "twice.dbc"

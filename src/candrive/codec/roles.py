@@ -45,12 +45,13 @@ def load_roles(cfg: Config, db: Any | None = None) -> RoleMap:
     roles."""
     kind = kind_of(cfg)
     if db is None:
-        db, sources = load_dbc(cfg)
+        db, sources, node_names = load_dbc(cfg)
     else:
         sources = {m.name: cfg.can.dbc[0] for m in db.messages}
+        node_names = [n.name for n in db.nodes]
     notes: list[str] = []
     roles = _resolve(cfg, kind, db, sources)
-    _check_node(cfg, db, roles, notes)
+    _check_node(cfg, node_names, roles, notes)
     notes.extend(kind.check_roles(roles, cfg))
     cycle_s, timeout_s = _feedback_timing(cfg, kind, roles)
     address = _j1939_address(cfg, roles)
@@ -63,7 +64,7 @@ def load_roles(cfg: Config, db: Any | None = None) -> RoleMap:
                 f"{roles[role].message.name} has no GenMsgCycleTime; sending it every {ct} ms"
             )
         outputs[group] = ct / 1000.0
-    nodes = tuple(n.name for n in db.nodes)
+    nodes = tuple(node_names)
     return RoleMap(
         config_path=cfg.path,
         kind=kind.name,
@@ -210,9 +211,11 @@ def _j1939_address(cfg: Config, roles: dict[str, Role]) -> int | None:
     return ours.pop() if ours else None
 
 
-def _check_node(cfg: Config, db: Any, roles: dict[str, Role], notes: list[str]) -> None:
+def _check_node(
+    cfg: Config, node_names: list[str], roles: dict[str, Role], notes: list[str]
+) -> None:
     node = cfg.can.node
-    nodes = [n.name for n in db.nodes if n.name != "Vector__XXX"]
+    nodes = [n for n in node_names if n != "Vector__XXX"]
     if not nodes:
         notes.append("the DBC names no nodes: message directions are not checked")
         return
@@ -281,12 +284,14 @@ def _feedback_timing(
     return cycle_s, timeout_s
 
 
-def load_dbc(cfg: Config) -> tuple[Any, dict[str, Path]]:
+def load_dbc(cfg: Config) -> tuple[Any, dict[str, Path], list[str]]:
     """Parse the config's DBC files with cantools and merge them in order; returns the
-    database and the file each message comes from.  Errors name the file (and line); a
-    frame ID (with the same IDE flag) or a message name in two files names both."""
+    database, the file each message comes from and the nodes of all the files (cantools'
+    merge keeps only the last file's).  Errors name the file (and line); a frame ID (with
+    the same IDE flag) or a message name in two files names both."""
     merged = cantools.database.can.Database(strict=True)
     sources: dict[str, Path] = {}
+    node_names: list[str] = []
     ids: dict[tuple[int, bool], tuple[str, Path]] = {}
     for path in cfg.can.dbc:
         text = _read_dbc(cfg, path)
@@ -309,13 +314,14 @@ def load_dbc(cfg: Config) -> tuple[Any, dict[str, Path]]:
                 )
             sources[m.name] = path
             ids[key] = (m.name, path)
+        node_names.extend(n.name for n in one.nodes if n.name not in node_names)
         if len(cfg.can.dbc) == 1:
-            return one, sources
+            return one, sources, node_names
         try:
             merged.add_dbc_string(text)
         except Exception as e:  # cantools raises assorted errors for semantic problems
             raise ConfigError(f"cannot merge: {e}", file=path) from None
-    return merged, sources
+    return merged, sources, node_names
 
 
 def _read_dbc(cfg: Config, path: Path) -> str:
