@@ -22,6 +22,7 @@ from candrive.candump import (
     split_lines,
     timestamp_us,
 )
+from candrive.frames import FD_LENGTHS
 from tests.logsynth import T0_US, Line, python_can_messages, write_log
 
 hexchars = "0123456789abcdefABCDEF"
@@ -52,7 +53,8 @@ def candump_line(draw: st.DrawFn) -> tuple[str, bool]:
     body = {
         "rtr": "R",
         "rtrn": f"R{draw(st.integers(0, 8))}",
-        "fd": f"#{draw(st.integers(0, 3))}" + data + data,
+        "fd": f"#{draw(st.integers(0, 3))}"
+        + "".join(draw(st.sampled_from(hexchars)) for _ in range(2 * draw(st.integers(0, 64)))),
         "err_fd": f"#{draw(st.integers(0, 3))}" + data,
         "err_r": draw(st.sampled_from(["R", "R0", "R8"])),
         "empty": "",
@@ -111,8 +113,11 @@ def test_bulk_parser_agrees_with_line_parser(
             assert int(pc.can_id[k]) == msg.arbitration_id
             assert bool(pc.extended[k]) == msg.is_extended_id
         assert int(pc.dlc[k]) == msg.dlc
-        if not msg.is_fd and not msg.is_remote_frame:
+        if not msg.is_remote_frame:  # CAN FD too: up to 64 bytes, padded to an FD length
             assert bytes(pc.data[k, : msg.dlc]) == bytes(msg.data)
+            assert not pc.data[k, msg.dlc :].any()
+        if msg.is_fd:
+            assert msg.dlc in FD_LENGTHS and pc.data.shape[1] == 64
         if channel is not None:
             assert bool(pc.channel_ok[k]) == (channel_key(msg.channel) == channel_key(channel))
 

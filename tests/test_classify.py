@@ -9,8 +9,11 @@ from hypothesis import strategies as st
 
 from candrive.codec.classify import (
     CLASSES,
+    CLASSIC,
     COLLIDES,
     DECODE,
+    EITHER,
+    FD,
     INPUT,
     NOT_OURS,
     OUTPUT,
@@ -29,22 +32,23 @@ facts = st.tuples(
     st.sampled_from([NOT_OURS, OUTPUT, INPUT, COLLIDES]),
     st.integers(0, 64),
     st.integers(0, 64),
+    st.sampled_from([CLASSIC, FD, EITHER]),
 )
 
 
 @settings(max_examples=300)
 @given(st.lists(facts, min_size=1, max_size=200))
 def test_arrays_cache_and_single_frames_agree(
-    rows: list[tuple[bool, bool, bool, int, int, int]],
+    rows: list[tuple[bool, bool, bool, int, int, int, int]],
 ) -> None:
     arr = Facts(*(np.array(col) for col in zip(*rows, strict=True)))
     codes = class_codes(arr)
     cache = FirstClass()
-    for (err, rtr, fd, role, n, need), code in zip(rows, codes.tolist(), strict=True):
-        one = first_class(Facts(err, rtr, fd, role, n, need))
+    for (err, rtr, fd, role, n, need, want), code in zip(rows, codes.tolist(), strict=True):
+        one = first_class(Facts(err, rtr, fd, role, n, need, want))
         assert (DECODE if one is None else CLASSES.index(one)) == code
-        assert cache(role, need, err, rtr, fd, n) is one
-        assert cache(role, need, err, rtr, fd, n) is one  # and again, from the cache
+        assert cache(role, need, want, err, rtr, fd, n) is one
+        assert cache(role, need, want, err, rtr, fd, n) is one  # and again, from the cache
 
 
 def test_the_order_is_the_documented_one() -> None:
@@ -79,13 +83,38 @@ def test_id_table_arrays_equal_lookups(
     inputs: list[tuple[int, bool, int]],
     outputs: list[tuple[int, bool]],
 ) -> None:
-    table = IdTable({(i, e): n for i, e, n in inputs}, frozenset(outputs))
+    fd = frozenset((i, e) for i, e, n in inputs if n > 8) | frozenset(outputs[:1])
+    table = IdTable({(i, e): n for i, e, n in inputs}, frozenset(outputs), fd)
     probe = frames + [(i, e) for i, e, _ in inputs] + [(i, not e) for i, e in outputs]
     ident = np.array([f[0] for f in probe], np.int64)
     ext = np.array([f[1] for f in probe], bool)
-    role, need = table.lookup_arrays(ident, ext)
+    role, need, want = table.lookup_arrays(ident, ext)
     for k, (i, e) in enumerate(probe):
-        assert (int(role[k]), int(need[k])) == table.lookup(i, e)
+        assert (int(role[k]), int(need[k]), int(want[k])) == table.lookup(i, e)
+        if role[k] in (INPUT, OUTPUT):
+            assert want[k] == (FD if (i, e) in fd else CLASSIC)
+        else:  # other IDs: classic on a classic bus, either on an FD bus
+            assert want[k] == (EITHER if fd else CLASSIC)
     for i, e in outputs:  # our value with the other IDE flag collides, unless it is ours too
         other = table.lookup(i, not e)[0]
         assert other in (COLLIDES, INPUT, OUTPUT)
+
+
+def test_fd_unexpected_is_a_mismatch_of_fd_flags() -> None:
+    """docs/protocol.md, "Frame classes": our IDs expect our message's FD flag; other IDs
+    expect classic frames on a classic bus and either kind on an FD bus."""
+    fd_unexpected = FrameClass.FD_UNEXPECTED
+    for role in (INPUT, OUTPUT):
+        assert first_class(Facts(False, False, True, role, 8, 8, CLASSIC)) is fd_unexpected
+        assert first_class(Facts(False, False, False, role, 8, 8, FD)) is fd_unexpected
+        assert first_class(Facts(False, False, True, role, 8, 8, FD)) is not fd_unexpected
+        assert first_class(Facts(False, False, False, role, 8, 8, CLASSIC)) is not fd_unexpected
+    for fd in (False, True):
+        other = first_class(Facts(False, False, fd, NOT_OURS, 8, 0, EITHER))
+        assert other is FrameClass.UNKNOWN_ID
+        coll = first_class(Facts(False, False, fd, COLLIDES, 8, 0, EITHER))
+        assert coll is FrameClass.EXTENDED_COLLISION
+    assert first_class(Facts(False, False, True, NOT_OURS, 8, 0, CLASSIC)) is fd_unexpected
+    # the class order holds: an FD error frame is an error frame, a remote one remote
+    assert first_class(Facts(True, False, True, INPUT, 8, 8, CLASSIC)) is FrameClass.ERROR_FRAME
+    assert first_class(Facts(False, True, False, INPUT, 0, 8, FD)) is FrameClass.REMOTE

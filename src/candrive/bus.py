@@ -62,8 +62,11 @@ def open_bus(
     *,
     bitrate: int | None = None,
     filter_ids: frozenset[int] | None = None,
+    fd: bool = False,
 ) -> Any:
-    """Open a python-can bus, ignoring any user config.
+    """Open a python-can bus, ignoring any user config; with ``fd``, for CAN FD (on
+    socketcan the socket then also receives and sends FD frames; the interface needs an
+    MTU of 72).
 
     On socketcan the receive filters are the kernel's.  Other interfaces get none here:
     python-can's software filters would also drop error frames, so the daemon applies
@@ -76,6 +79,8 @@ def open_bus(
         kwargs["can_filters"] = input_filters(filter_ids)
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
+    if fd:
+        kwargs["fd"] = True
     return can.Bus(**kwargs)
 
 
@@ -112,6 +117,8 @@ def to_message(frame: OutFrame) -> can.Message:
         arbitration_id=frame.arbitration_id,
         data=frame.data,
         is_extended_id=frame.is_extended_id,
+        is_fd=frame.is_fd,
+        bitrate_switch=frame.bitrate_switch,
         check=False,
     )
 

@@ -203,7 +203,9 @@ class BusClient:
         self.interface = interface or cfg.can.interface
         self.channel = channel or cfg.can.channel
         self._can = can
-        self.bus: Any = open_bus(self.interface, self.channel, bitrate=cfg.can.bitrate)
+        self.bus: Any = open_bus(
+            self.interface, self.channel, bitrate=cfg.can.bitrate, fd=self.codec.uses_fd
+        )
         self.decoder = OutputDecoder(self.codec)
 
     def __enter__(self) -> BusClient:

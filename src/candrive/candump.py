@@ -34,7 +34,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from candrive.frames import CAN_EFF_MASK, CAN_ERR_FLAG
+from candrive.frames import CAN_EFF_MASK, CAN_ERR_FLAG, fd_length
 
 U8 = npt.NDArray[np.uint8]
 I64 = npt.NDArray[np.int64]
@@ -61,6 +61,7 @@ NL, SP, HASH, LPAR, RPAR, DOT, CR = (ord(c) for c in "\n #().\r")
 MAX_LINE_BYTES = 4096  # a valid line is < 200 bytes; longer ones that span blocks are skipped
 MAX_ABS_T_US = (1 << 53) - 1  # integer µs that float64 timestamps carry exactly
 _HEX = frozenset("0123456789abcdefABCDEF")
+_FD_LEN = np.array([fd_length(n) for n in range(65)], np.int64)  # bytes → FD length
 
 
 def timestamp_us(t: float) -> int:
@@ -150,6 +151,10 @@ def parse_candump_line(line: str) -> can.Message | None:
     data = bytes.fromhex(data_s)
     if len(data) > (64 if is_fd else 8):
         raise ValueError(f"{len(data)} data bytes")
+    if is_fd and fd_length(len(data)) != len(data):
+        # no DLC code gives this length: as a CAN FD controller (and python-can's
+        # socketcan reader) would, up to the next length one gives, with zeros
+        data += bytes(fd_length(len(data)) - len(data))
     return can.Message(
         timestamp=timestamp,
         arbitration_id=can_id,
@@ -264,8 +269,8 @@ class ParsedChunk:
     extended: BoolA
     remote: BoolA
     fd: BoolA
-    dlc: I64
-    data: U8  # (n, 8), zero padded
+    dlc: I64  # the data length; for CAN FD the length its DLC code gives (up to 64)
+    data: U8  # (n, 8) zero padded; (n, 64) when the chunk holds a CAN FD line
     channel_ok: BoolA  # the channel equals the requested one (all True without a filter)
     slow_lines: I64  # indices of lines for the per-line parser
     nlines: int
@@ -390,14 +395,21 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
             g_dlc = np.zeros(lines.shape[0], np.int64)
             g_data = np.zeros((lines.shape[0], 8), np.uint8)
             if oh2:
-                # CAN FD: "##<flags><hex>"; classified fd_unexpected, payload checked only
+                # CAN FD: "##<flags><hex>", up to 64 bytes, padded to an FD length
                 dl = fe - p - 2
                 if oh2 != p or dl < 0 or dl % 2 or dl > 128:
                     good[:] = False
                 else:
                     _, okf = _hex_cols(rows[:, p + 1 : fe])
                     good &= okf
-                    g_dlc[:] = dl // 2
+                    g_dlc[:] = _FD_LEN[dl // 2]
+                    if data.shape[1] < 64:
+                        data = np.pad(data, ((0, 0), (0, 64 - data.shape[1])))
+                    g_data = np.zeros((lines.shape[0], 64), np.uint8)
+                    if dl:
+                        hexv = np.maximum(_HEXVAL[rows[:, p + 2 : fe]].astype(np.int64), 0)
+                        pairs = hexv.reshape(lines.shape[0], dl // 2, 2)
+                        g_data[:, : dl // 2] = (pairs[:, :, 0] << 4) | pairs[:, :, 1]
                 g_fd = True
             else:
                 dl = fe - p
@@ -442,7 +454,7 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
             if g_remote is not None:
                 remote[lines] = g_remote
             dlc[lines] = g_dlc
-            data[lines] = g_data
+            data[lines, : g_data.shape[1]] = g_data
             parsed[lines] = good
     idx = np.flatnonzero(parsed)
     slow = np.flatnonzero(~parsed & (lengths > 0))
@@ -511,7 +523,7 @@ def parse_chunk(buf: bytes, channel: str | None = None) -> ParsedChunk:
         remote=np.concatenate([pc.remote for _, pc in pieces]),
         fd=np.concatenate([pc.fd for _, pc in pieces]),
         dlc=np.concatenate([pc.dlc for _, pc in pieces]),
-        data=np.concatenate([pc.data for _, pc in pieces]),
+        data=_cat_data([pc.data for _, pc in pieces]),
         channel_ok=np.concatenate([pc.channel_ok for _, pc in pieces]),
         slow_lines=np.concatenate([pc.slow_lines + i for i, pc in pieces]),
         nlines=n,
@@ -575,7 +587,10 @@ def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64)
     order = np.argsort(line_index, kind="stable") if len(parts) > 1 else None
 
     def cat(name: str) -> Any:
-        arr = np.concatenate([getattr(pc, name) for _, pc in parts])
+        if name == "data":
+            arr = _cat_data([pc.data for _, pc in parts])
+        else:
+            arr = np.concatenate([getattr(pc, name) for _, pc in parts])
         return arr if order is None else arr[order]
 
     slow = np.concatenate([sub[pc.slow_lines] for sub, pc in parts])
@@ -595,6 +610,18 @@ def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64)
         starts=starts,
         ends=ends,
     )
+
+
+def _cat_data(parts: list[U8]) -> U8:
+    """Payload arrays one after the other, as wide as the widest (8, or 64 with FD)."""
+    width = max(p.shape[1] for p in parts)
+    return np.concatenate([p if p.shape[1] == width else _widen(p, width) for p in parts])
+
+
+def _widen(d: U8, width: int) -> U8:
+    out = np.zeros((d.shape[0], width), np.uint8)
+    out[:, : d.shape[1]] = d
+    return out
 
 
 _K = 0x0101010101010101
@@ -720,6 +747,7 @@ def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: str | None
     fd = np.zeros(m, bool)
     dlc = np.zeros(m, np.int64)
     payload = np.zeros(m, np.uint64)
+    wide: U8 | None = None  # (m, 64) payloads, once a CAN FD line is seen
     key = np.where(good, ext * 1024 + np.clip(dl, 0, 1000), -1)
     present = np.flatnonzero(np.bincount(key + 1)) - 1
     for k in present.tolist():
@@ -740,7 +768,7 @@ def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: str | None
         is_fd = (c0 == HASH) if d else np.zeros(r.shape[0], bool)
         is_r = (((c0 == ord("R")) | (c0 == ord("r"))) & ~is_fd) if d else np.zeros(r.shape[0], bool)
         g_dlc = np.zeros(r.shape[0], np.int64)
-        if is_fd.any():  # CAN FD "##<flag><hex…>": validated only, classified fd_unexpected
+        if is_fd.any():  # CAN FD "##<flag><hex…>": up to 64 bytes, padded to an FD length
             fdd = d - 2
             if fdd < 0 or fdd % 2 or fdd > 128:
                 ok &= ~is_fd
@@ -748,7 +776,14 @@ def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: str | None
                 cols = pr[:, None] + 1 + np.arange(fdd + 1)
                 okf = (_HEXVAL[padded[np.minimum(cols, last)]] >= 0).all(axis=1)
                 ok &= ~is_fd | okf
-                g_dlc = np.where(is_fd, fdd // 2, g_dlc)
+                g_dlc = np.where(is_fd, _FD_LEN[fdd // 2], g_dlc)
+                if wide is None:
+                    wide = np.zeros((m, 64), np.uint8)
+                rf = r[is_fd]
+                pf = pr[is_fd] + 2  # the first hex digit
+                for j in range(0, fdd, 8):  # 4 bytes per 8-byte load
+                    b, _ = _swar_hex(w8[pf + j], min(8, fdd - j))
+                    wide[rf, j // 2 : j // 2 + 4] = b.astype("<u4").view(np.uint8).reshape(-1, 4)
         if is_r.any():  # remote: "R" or "R<digit 0..8>"
             if d == 1:
                 rd = np.zeros(r.shape[0], np.int64)
@@ -788,6 +823,10 @@ def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: str | None
         channel_ok = _channel_ok(padded[st[:, None] + o1 + 1 + np.arange(o2 - o1 - 1)], channel)
     idx = np.flatnonzero(good)
     data = payload[idx].astype("<u8").view(np.uint8).reshape(-1, 8)
+    if wide is not None:  # FD rows have no classic payload, classic rows no wide one
+        data8 = data
+        data = wide[idx]
+        data[:, :8] |= data8
     return ParsedChunk(
         line_index=idx,
         t_us=t_us[idx],

@@ -42,6 +42,9 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
         f"nodes: {nodes}; "
         f"our node: {cfg.can.node})\n"
     )
+    if codec.uses_fd:
+        brs = "with" if cfg.can.fd_brs else "without"
+        w(f"bus      CAN FD: FD messages are sent {brs} bit-rate switch (can.fd_brs)\n")
     w(f"robot    {kind.name}\n")
     fb = [rm[n] for n in kind.feedback_roles]
     msgs = sorted({(r.message.frame_id, r.message.name) for r in fb})
@@ -90,7 +93,7 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
             row: tuple[str, ...] = (
                 n,
                 r.direction,
-                m.name,
+                f"{m.name} FD" if m.is_fd else m.name,
                 f"0x{m.frame_id:08X} (29-bit)" if m.is_extended_frame else f"0x{m.frame_id:03X}",
                 r.signal.name,
                 _layout(r),

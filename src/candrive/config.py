@@ -59,6 +59,7 @@ class CanConfig:
     channel: str = "can0"
     bitrate: int | None = None
     node: str = "CANDRIVE"
+    fd_brs: bool = True  # CAN FD frames we send switch to the data bit rate (BRS)
     signals: Mapping[str, RoleSpec | None] = field(default_factory=dict)
 
 

@@ -388,6 +388,7 @@ def _can(s: _Section, kind: str, base: Path) -> CanConfig:
         channel=_channel(s),
         bitrate=None if bitrate is None else int(bitrate),
         node=s.string("node", "CANDRIVE") or "CANDRIVE",
+        fd_brs=s.boolean("fd_brs", CanConfig(dbc=()).fd_brs),
         signals=signals,
     )
 

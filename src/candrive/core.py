@@ -263,7 +263,7 @@ class DriveCore:
 
     def _receive_arrays(self, fa: FrameArrays) -> None:
         codes, _rows, p0, p1 = self.codec.classify_arrays(
-            fa.ident, fa.eff, fa.rtr, fa.err, fa.fd, fa.n, fa.data8()
+            fa.ident, fa.eff, fa.rtr, fa.err, fa.fd, fa.n, fa.payload(self.codec.payload_width)
         )
         k = len(fa)
         used = 0  # feedback rows handed on so far

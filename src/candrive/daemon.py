@@ -242,6 +242,7 @@ class Daemon:
                 self.channel,
                 bitrate=self.cfg.can.bitrate,
                 filter_ids=self.codec.input_ids | self.codec.output_ids,
+                fd=self.codec.uses_fd,
             )
         except (can.CanError, OSError, ValueError, ImportError) as e:
             self.bus = None
@@ -478,6 +479,7 @@ async def zero_once(cfg: Config, interface: str | None, channel: str | None) -> 
             channel or cfg.can.channel,
             bitrate=cfg.can.bitrate,
             filter_ids=codec.feedback_ids,
+            fd=codec.uses_fd,
         )
     except (can.CanError, OSError, ValueError, ImportError) as e:
         log.error(

@@ -16,7 +16,15 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 CANFD_MTU = 72  # sizeof(struct canfd_frame); a classic struct can_frame is 16
-FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # by DLC code 0..15
+
+
+def fd_length(n: int) -> int:
+    """The CAN FD data length that carries ``n`` bytes: ``n`` itself up to 8, else the
+    next length a DLC code (9..15 → 12, 16, 20, 24, 32, 48, 64) gives; 64 at most."""
+    if n <= 8 or n in FD_LENGTHS:
+        return min(n, 64)
+    return min((k for k in FD_LENGTHS if k >= n), default=64)
 
 
 class FrameClass(StrEnum):
@@ -82,11 +90,14 @@ class RawFrame(NamedTuple):
 
 
 class OutFrame(NamedTuple):
-    """A frame to send: its ID, payload and ID type (as its message in the DBC)."""
+    """A frame to send: its ID, payload, ID type and FD flag (as its message in the
+    DBC), and for an FD frame whether its data phase switches bit rate (BRS)."""
 
     arbitration_id: int
     data: bytes
     is_extended_id: bool = False
+    is_fd: bool = False
+    bitrate_switch: bool = False
 
 
 class HostCommand(IntEnum):
@@ -190,13 +201,7 @@ class RxBatch:
         return out
 
 
-_FD_ROUND = np.array(
-    [
-        n if n <= 8 or n in FD_LENGTHS else min((k for k in FD_LENGTHS if k >= n), default=64)
-        for n in range(256)
-    ],
-    np.int64,
-)
+_FD_ROUND = np.array([fd_length(n) for n in range(256)], np.int64)
 
 
 @dataclass(slots=True)
@@ -222,8 +227,13 @@ class FrameArrays:
 
     def data8(self) -> npt.NDArray[np.uint8]:
         """The first 8 bytes of each row, zero beyond the row's length."""
-        d = self.data[:, :8]
-        return np.where(self.n[:, None] > _COLS8, d, 0).astype(np.uint8)
+        return self.payload(8)
+
+    def payload(self, width: int) -> npt.NDArray[np.uint8]:
+        """The first ``width`` bytes of each row, zero beyond the row's length."""
+        d = self.data[:, :width]
+        cols = _COLS8 if width == 8 else np.arange(d.shape[1])
+        return np.where(self.n[:, None] > cols, d, 0).astype(np.uint8)
 
     def frame(self, i: int) -> RawFrame:
         return RawFrame(

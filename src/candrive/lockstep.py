@@ -66,7 +66,10 @@ class Lockstep:
         """Frames a host sends, received now."""
         t_us = round(self.t * 1e6)
         self.core.receive(
-            [(RawFrame(f.arbitration_id, f.data, f.is_extended_id), t_us, self.t) for f in frames]
+            [
+                (RawFrame(f.arbitration_id, f.data, f.is_extended_id, is_fd=f.is_fd), t_us, self.t)
+                for f in frames
+            ]
         )
 
     def send_goal(self, x: float, y: float, theta: float) -> None:
@@ -101,7 +104,11 @@ class Lockstep:
                         self.on_feedback(stamp, f)
                 core.receive(
                     [
-                        (RawFrame(f.arbitration_id, f.data, f.is_extended_id), t_us, rx)
+                        (
+                            RawFrame(f.arbitration_id, f.data, f.is_extended_id, is_fd=f.is_fd),
+                            t_us,
+                            rx,
+                        )
                         for f in frames
                     ]
                 )

@@ -325,7 +325,8 @@ class ArrayClassifier:
         dlc: npt.NDArray[np.int64],
         data: npt.NDArray[np.uint8],
     ) -> Classified:
-        """``can_id`` with CAN_ERR_FLAG set for error frames, ``data`` (n, 8) zero padded."""
+        """``can_id`` with CAN_ERR_FLAG set for error frames, ``data`` (n, 8), or (n, 64)
+        for a block with CAN FD lines, zero padded."""
         err = extended & ((can_id & CAN_ERR_FLAG) != 0)
         ident = can_id & CAN_EFF_MASK
         codes, fb_rows, p0s, p1s = self.codec.classify_arrays(
@@ -449,7 +450,8 @@ class Replayer:
         data = pc.data[keep]
         cid = pc.can_id[keep]
         ext = pc.extended[keep]
-        c = self._classifier(cid, ext, pc.remote[keep], pc.fd[keep], dlc, data)
+        fd = pc.fd[keep]
+        c = self._classifier(cid, ext, pc.remote[keep], fd, dlc, data)
         cls, is_fb = c.cls, c.is_fb
         idm = cid & 0x1FFFFFFF
         unknown = cls == CODE[FrameClass.UNKNOWN_ID]
@@ -483,7 +485,9 @@ class Replayer:
                 break
             j = kinds[k]
             if j >= 0:
-                frame = RawFrame(int(idm[j]), bytes(data[j, : dlc[j]]), bool(ext[j]))
+                frame = RawFrame(
+                    int(idm[j]), bytes(data[j, : dlc[j]]), bool(ext[j]), is_fd=bool(fd[j])
+                )
                 self._feed_one(frame, int(t[j]))
             else:
                 i = lines[k]

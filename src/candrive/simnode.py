@@ -62,7 +62,8 @@ class SimNode:
         watchdog stops the wheels meanwhile, since no command arrives).
         """
         cmd_ids = set(self.peer.command_ids)
-        self.bus = open_bus(self.interface, self.channel, filter_ids=frozenset(cmd_ids))
+        fd = self.peer.codec.uses_fd
+        self.bus = open_bus(self.interface, self.channel, filter_ids=frozenset(cmd_ids), fd=fd)
         t0 = time.monotonic()
         out: IO[str] | None = None
         if self.truth_log is not None:
@@ -76,7 +77,7 @@ class SimNode:
                 if self.bus is None and now >= retry_at:
                     try:
                         self.bus = open_bus(
-                            self.interface, self.channel, filter_ids=frozenset(cmd_ids)
+                            self.interface, self.channel, filter_ids=frozenset(cmd_ids), fd=fd
                         )
                     except (can.CanError, OSError, ValueError):
                         retry_at = now + 0.1
@@ -125,7 +126,7 @@ class SimNode:
             if msg is None:
                 return
             if msg.arbitration_id in cmd_ids and not msg.is_error_frame:
-                d = self.peer.decode_command(msg.arbitration_id, bytes(msg.data))
+                d = self.peer.decode_command(msg.arbitration_id, bytes(msg.data), bool(msg.is_fd))
                 if d is not None:
                     self.kind.plant_command(self.plant, now, d)
 

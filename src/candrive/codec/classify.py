@@ -11,7 +11,9 @@ frame that passes them all is decoded; its payload decides between ``out_of_rang
 
 What a frame's ID means to us comes from :class:`IdTable`: one of our inputs (with the
 length it needs), one of our outputs, another ECU's, or a collision — the ID value of
-one of our messages with the other IDE flag.
+one of our messages with the other IDE flag — and which FD flag a frame on it must carry
+(``docs/protocol.md``, "Frame classes": on our IDs our message's; on other IDs none on
+a classic bus, either on a bus where one of our messages is FD).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from candrive.frames import FrameClass
 
 # what an ID is to us
 NOT_OURS, OUTPUT, INPUT, COLLIDES = 0, 1, 2, 3
+# the FD flag a frame on an ID must carry: classic, FD, or either (other IDs on an FD bus)
+CLASSIC, FD, EITHER = 0, 1, 2
 
 
 class Facts(NamedTuple):
@@ -37,12 +41,13 @@ class Facts(NamedTuple):
     role: Any  # NOT_OURS, OUTPUT, INPUT or COLLIDES (IdTable)
     n: Any  # data length in bytes
     need: Any  # the length the message needs (inputs)
+    want_fd: Any = CLASSIC  # CLASSIC, FD or EITHER: the FD flag the ID expects (IdTable)
 
 
 ORDER: tuple[tuple[FrameClass, Callable[[Facts], Any]], ...] = (
     (FrameClass.ERROR_FRAME, lambda f: f.err),
     (FrameClass.REMOTE, lambda f: f.rtr),
-    (FrameClass.FD_UNEXPECTED, lambda f: f.fd),
+    (FrameClass.FD_UNEXPECTED, lambda f: (f.want_fd != EITHER) & (f.fd != (f.want_fd == FD))),
     (FrameClass.EXTENDED_COLLISION, lambda f: f.role == COLLIDES),
     (FrameClass.UNKNOWN_ID, lambda f: f.role == NOT_OURS),
     (FrameClass.OWN_OUTPUT, lambda f: f.role == OUTPUT),
@@ -66,20 +71,24 @@ def first_class(f: Facts) -> FrameClass | None:
 class FirstClass:
     """:func:`first_class` with its answers kept: the facts of real traffic take few
     values (a handful of roles and lengths), so the table is evaluated once per
-    combination.  At most 4 roles × 2³ flags × 65 lengths × the distinct needed lengths
-    are kept, whatever arrives."""
+    combination.  At most 4 roles × 3 expected FD flags × 2³ flags × 65 lengths × the
+    distinct needed lengths are kept, whatever arrives."""
 
     MISS = object()
 
     def __init__(self) -> None:
-        # (role, need, err, rtr, fd, n) → class; read directly by the per-frame hot path
-        self.memo: dict[tuple[int, int, bool, bool, bool, int], Any] = {}
+        # (role, need, want_fd, err, rtr, fd, n) → class; read directly by the per-frame
+        # hot path
+        self.memo: dict[tuple[int, int, int, bool, bool, bool, int], Any] = {}
 
-    def __call__(self, role: int, need: int, err: bool, rtr: bool, fd: bool, n: int) -> Any:
-        key = (role, need, bool(err), bool(rtr), bool(fd), n)
+    def __call__(
+        self, role: int, need: int, want_fd: int, err: bool, rtr: bool, fd: bool, n: int
+    ) -> Any:
+        key = (role, need, want_fd, bool(err), bool(rtr), bool(fd), n)
         cls = self.memo.get(key, self.MISS)
         if cls is self.MISS:
-            cls = self.memo[key] = first_class(Facts(key[2], key[3], key[4], role, n, need))
+            f = Facts(key[3], key[4], key[5], role, n, need, want_fd)
+            cls = self.memo[key] = first_class(f)
         return cls
 
 
@@ -91,9 +100,6 @@ def class_codes(f: Facts) -> npt.NDArray[np.int8]:
     return np.select(conds, codes, DECODE).astype(np.int8)
 
 
-_NOT_OURS = (NOT_OURS, 0)
-
-
 def _key(ident: int, extended: bool) -> int:
     return (ident << 1) | int(extended)
 
@@ -101,61 +107,76 @@ def _key(ident: int, extended: bool) -> int:
 class IdTable:
     """What each (ID value, IDE flag) is to us.  ``inputs`` maps an input message's
     (frame ID, extended) to its length; ``outputs`` lists our outputs' (frame ID,
-    extended).  Any of their ID values with the other IDE flag collides."""
+    extended); ``fd`` those of our messages that are CAN FD.  Any of their ID values with
+    the other IDE flag collides.  A frame on our ID must carry our message's FD flag; on
+    any other ID it must be classic, unless one of our messages is FD (then the bus is an
+    FD bus and either is normal traffic)."""
 
     _LUT = 1 << 12  # keys of standard IDs (and extended ones below 2048) by table
 
     def __init__(
-        self, inputs: Mapping[tuple[int, bool], int], outputs: frozenset[tuple[int, bool]]
+        self,
+        inputs: Mapping[tuple[int, bool], int],
+        outputs: frozenset[tuple[int, bool]],
+        fd: frozenset[tuple[int, bool]] = frozenset(),
     ) -> None:
-        entries: dict[int, tuple[int, int]] = {}
+        other_fd = EITHER if fd else CLASSIC
+        entries: dict[int, tuple[int, int, int]] = {}
         for fid, ext in outputs:
-            entries[_key(fid, ext)] = (OUTPUT, 0)
+            entries[_key(fid, ext)] = (OUTPUT, 0, FD if (fid, ext) in fd else CLASSIC)
         for (fid, ext), length in inputs.items():
-            entries[_key(fid, ext)] = (INPUT, length)
+            entries[_key(fid, ext)] = (INPUT, length, FD if (fid, ext) in fd else CLASSIC)
         for k in list(entries):
             other = k ^ 1
             if other not in entries:
-                entries[other] = (COLLIDES, 0)
+                entries[other] = (COLLIDES, 0, other_fd)
         self._entries = entries
+        self.not_ours = (NOT_OURS, 0, other_fd)
         lut_role = np.zeros(self._LUT, np.int8)
         lut_need = np.zeros(self._LUT, np.int64)
+        lut_fd = np.full(self._LUT, other_fd, np.int8)
         big = sorted(k for k in entries if k >= self._LUT)
-        for k, (role, need) in entries.items():
+        for k, (role, need, want) in entries.items():
             if k < self._LUT:
                 lut_role[k] = role
                 lut_need[k] = need
-        self._lut_role, self._lut_need = lut_role, lut_need
+                lut_fd[k] = want
+        self._lut_role, self._lut_need, self._lut_fd = lut_role, lut_need, lut_fd
         self._big_keys = np.array(big, np.int64)
         self._big_role = np.array([entries[k][0] for k in big], np.int8)
         self._big_need = np.array([entries[k][1] for k in big], np.int64)
+        self._big_fd = np.array([entries[k][2] for k in big], np.int8)
 
     @property
-    def entries(self) -> dict[int, tuple[int, int]]:
-        """(ID value << 1 | extended) → (role, needed length), for the per-frame path."""
+    def entries(self) -> dict[int, tuple[int, int, int]]:
+        """(ID value << 1 | extended) → (role, needed length, expected FD flag), for the
+        per-frame path; an ID not in it is :attr:`not_ours`."""
         return self._entries
 
-    def lookup(self, ident: int, extended: bool) -> tuple[int, int]:
-        """(role, needed length) of one frame's ID."""
-        return self._entries.get((ident << 1) | extended, _NOT_OURS)
+    def lookup(self, ident: int, extended: bool) -> tuple[int, int, int]:
+        """(role, needed length, expected FD flag) of one frame's ID."""
+        return self._entries.get((ident << 1) | extended, self.not_ours)
 
     def lookup_arrays(
         self, ident: npt.NDArray[np.int64], extended: npt.NDArray[np.bool_]
-    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], npt.NDArray[np.int8]]:
         """:meth:`lookup` over arrays."""
         key = (ident.astype(np.int64) << 1) | extended.astype(np.int64)
         small = key < self._LUT
         idx = np.where(small, key, 0)
         role = self._lut_role[idx]
         need = self._lut_need[idx]
+        want = self._lut_fd[idx]
         if not small.all():
             rows = np.flatnonzero(~small)
             role[rows] = NOT_OURS
             need[rows] = 0
+            want[rows] = self.not_ours[2]
             if self._big_keys.shape[0]:
                 k = key[rows]
                 pos = np.minimum(np.searchsorted(self._big_keys, k), self._big_keys.shape[0] - 1)
                 hit = self._big_keys[pos] == k
                 role[rows[hit]] = self._big_role[pos[hit]]
                 need[rows[hit]] = self._big_need[pos[hit]]
-        return role, need
+                want[rows[hit]] = self._big_fd[pos[hit]]
+        return role, need, want

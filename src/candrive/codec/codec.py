@@ -23,13 +23,12 @@ from candrive.codec.classify import (
     CODE,
     DECODE,
     INPUT,
-    NOT_OURS,
     Facts,
     FirstClass,
     IdTable,
     class_codes,
 )
-from candrive.codec.layout import FastDecoder, FastEncoder, RawValue, raw_range
+from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue, raw_range
 from candrive.codec.rolemap import Role, RoleMap
 from candrive.config import Config
 from candrive.errors import ConfigError
@@ -41,6 +40,7 @@ from candrive.frames import (
     HostCommand,
     OutFrame,
     SetPoseInput,
+    fd_length,
 )
 from candrive.kinds import RobotKind, kind_class
 from candrive.protocol import INPUT_GROUPS, OUTPUT_ROLES
@@ -48,7 +48,6 @@ from candrive.protocol import INPUT_GROUPS, OUTPUT_ROLES
 Decoded = tuple[FrameClass, Any]
 Handler = Callable[[bytes | bytearray], Decoded]
 _FEEDBACK = CODE[FrameClass.FEEDBACK]
-_NOT_OURS = (NOT_OURS, 0)
 _MISS = FirstClass.MISS
 _OUT_OF_RANGE = CODE[FrameClass.OUT_OF_RANGE]
 _COMMAND_INPUT = CODE[FrameClass.COMMAND_INPUT]
@@ -70,7 +69,14 @@ class Codec:
         self._build_input_handlers()
         tx = [r for n, r in roles.roles.items() if r.direction == "tx"]
         outputs = {(r.message.frame_id, r.message.is_extended_frame) for r in tx}
-        self.ids = IdTable({k: v[0] for k, v in self._handlers.items()}, frozenset(outputs))
+        ours = [r.message for r in roles.roles.values()]
+        self.fd_keys = frozenset((m.frame_id, m.is_extended_frame) for m in ours if m.is_fd)
+        self.ids = IdTable(
+            {k: v[0] for k, v in self._handlers.items()}, frozenset(outputs), self.fd_keys
+        )
+        self.uses_fd = bool(self.fd_keys)  # the bus must be opened for CAN FD
+        # the bytes of payload the array paths must carry: 8 unless an input is longer
+        self.payload_width = 64 if max(v[0] for v in self._handlers.values()) > 8 else 8
         self.input_ids = frozenset(fid for fid, _ in self._handlers)
         self.feedback_ids = frozenset(fid for fid, _ in self.feedback_keys)
         self.output_ids = frozenset(fid for fid, _ in outputs)
@@ -82,6 +88,8 @@ class Codec:
         self._first_class = FirstClass()
         self._memo = self._first_class.memo
         self._entries = self.ids.entries
+        self._not_ours = self.ids.not_ours
+        self._brs = cfg.can.fd_brs
 
     # ------------------------------------------------------------------ receiving
     def _build_input_handlers(self) -> None:
@@ -109,12 +117,12 @@ class Codec:
         Nothing a frame carries makes this raise."""
         ext = frame.is_extended_id
         aid = frame.arbitration_id
-        role, need = self._entries.get((aid << 1) | ext, _NOT_OURS)
+        role, need, want_fd = self._entries.get((aid << 1) | ext, self._not_ours)
         data = frame.data
         err, rtr, fd = frame.is_error_frame, frame.is_remote_frame, frame.is_fd
-        cls = self._memo.get((role, need, err, rtr, fd, len(data)), _MISS)
+        cls = self._memo.get((role, need, want_fd, err, rtr, fd, len(data)), _MISS)
         if cls is _MISS:
-            cls = self._first_class(role, need, err, rtr, fd, len(data))
+            cls = self._first_class(role, need, want_fd, err, rtr, fd, len(data))
         if cls is not None:
             return cls, None
         try:
@@ -130,21 +138,22 @@ class Codec:
         err: npt.NDArray[np.bool_],
         fd: npt.NDArray[np.bool_],
         n: npt.NDArray[np.int64],
-        data8: npt.NDArray[np.uint8],
+        data: npt.NDArray[np.uint8],
     ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], Any, Any]:
-        """:meth:`classify` over arrays (``data8``: (rows, 8), zero-padded beyond each
-        frame's length).  Returns the class codes (indices into ``CLASSES``), the
+        """:meth:`classify` over arrays (``data``: (rows, ≥ 8), zero-padded beyond each
+        frame's length; at least :attr:`payload_width` columns where FD feedback can
+        arrive).  Returns the class codes (indices into ``CLASSES``), the
         feedback rows, and their decoded values as two arrays (the kind's payload
         fields).  Rows of command inputs keep the code of ``command_input``: their
         events are decoded frame by frame, in their place, by :meth:`classify`."""
-        role, need = self.ids.lookup_arrays(ident, eff)
-        codes = class_codes(Facts(err, rtr, fd, role, n, need))
+        role, need, want_fd = self.ids.lookup_arrays(ident, eff)
+        codes = class_codes(Facts(err, rtr, fd, role, n, need, want_fd))
         undecided = codes == DECODE
         key_fb = np.zeros(codes.shape[0], bool)
         for fid, ext in self.feedback_keys:
             key_fb |= (ident == fid) & (eff == ext)
         fb_rows = np.flatnonzero(undecided & key_fb)
-        p0, p1, bad = self.kind.feedback_batch(ident[fb_rows], data8[fb_rows])
+        p0, p1, bad = self.kind.feedback_batch(ident[fb_rows], data[fb_rows])
         codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
         if bad.any():
             keep = ~bad
@@ -185,7 +194,7 @@ class Codec:
         for name, values in by_msg.items():
             enc = self._encoders[name]
             m = enc.message
-            out.append(OutFrame(m.frame_id, enc.pack(values), m.is_extended_frame))
+            out.append(out_frame(m, enc.pack(values), self._brs))
         return out
 
     def alive_modulus(self) -> int | None:
@@ -227,6 +236,21 @@ class Codec:
     @property
     def output_roles(self) -> tuple[str, ...]:
         return OUTPUT_ROLES
+
+
+def out_frame(m: MessageDef, data: bytes, brs: bool) -> OutFrame:
+    """A frame of message ``m``: its ID type and FD flag as in the DBC, an FD payload
+    padded with zeros to a length CAN FD can carry, the bit-rate switch (``can.fd_brs``)
+    on FD frames only."""
+    if m.is_fd:
+        return OutFrame(
+            m.frame_id,
+            data + bytes(fd_length(len(data)) - len(data)),
+            m.is_extended_frame,
+            True,
+            brs,
+        )
+    return OutFrame(m.frame_id, data, m.is_extended_frame)
 
 
 def class_of(code: int) -> FrameClass:

@@ -203,20 +203,25 @@ class FastDecoder:
         return tuple(out)
 
     def raw_batch(self, data: npt.NDArray[np.uint8]) -> list[Any]:
-        """Vectorized :meth:`raw` over an (n, 8) uint8 array of zero-padded payloads.
+        """Vectorized :meth:`raw` over an (n, ≥ 8) uint8 array of zero-padded payloads
+        (only the message's own bytes are read).
 
         Returns one array per signal, equal to :meth:`raw` row by row: int64, or uint64
         for an unsigned 64-bit signal (its values reach 2^64 − 1), or float64 for float
         signals (a signalling NaN stays a NaN, quietly).
         """
-        d = np.ascontiguousarray(data, dtype=np.uint8)
-        le = d.view("<u8").reshape(-1)
-        be = d.view(">u8").reshape(-1).astype(np.uint64)
+        if self.length <= 8:
+            d = np.ascontiguousarray(data[:, :8], dtype=np.uint8)
+            le = d.view("<u8").reshape(-1)
+            be = d.view(">u8").reshape(-1).astype(np.uint64)
+            pad = 8 * (8 - self.length)
+            words = [
+                (le, f.shift) if f.little_endian else (be, f.shift + pad) for f in self._fields
+            ]
+        else:
+            words = [self._word(data, f) for f in self._fields]
         out: list[Any] = []
-        pad = 8 * (8 - self.length)
-        for f in self._fields:
-            src = le if f.little_endian else be
-            shift = f.shift if f.little_endian else f.shift + pad
+        for f, (src, shift) in zip(self._fields, words, strict=True):
             v = (src >> np.uint64(shift)) & np.uint64(f.mask)
             if f.is_float:
                 if f.length == 32:
@@ -232,6 +237,37 @@ class FastDecoder:
             else:
                 out.append(v.astype(np.int64))
         return out
+
+    def _word(
+        self, data: npt.NDArray[np.uint8], f: FieldLayout
+    ) -> tuple[npt.NDArray[np.uint64], int]:
+        """For a payload longer than 8 bytes (CAN FD): the 64-bit word of each row that
+        holds field ``f``, and the field's shift in it.  A field whose bits straddle
+        nine bytes (an unaligned signal of more than 57 bits) is assembled from two."""
+        n = self.length
+        rows = data.shape[0]
+        d = np.zeros((rows, n + 16), np.uint8)  # 8 bytes of zeros either side
+        w = min(data.shape[1], n)
+        d[:, 8 : 8 + w] = data[:, :w]
+        if f.little_endian:
+            lo = f.shift // 8  # the field's first byte (LE bit numbering)
+            off = f.shift % 8
+            word = np.ascontiguousarray(d[:, 8 + lo : 16 + lo]).view("<u8").reshape(-1)
+            if off + f.length > 64:
+                nxt = d[:, 16 + lo].astype(np.uint64)
+                word = (word >> np.uint64(off)) | (nxt << np.uint64(64 - off))
+                off = 0
+            return word, off
+        # big-endian int of the payload: bit k lives in byte n − 1 − k // 8
+        last = n - 1 - f.shift // 8  # the byte holding the field's least significant bit
+        off = f.shift % 8
+        word = np.ascontiguousarray(d[:, 8 + last - 7 : 16 + last]).view(">u8").reshape(-1)
+        word = word.astype(np.uint64)
+        if off + f.length > 64:
+            prev = d[:, 8 + last - 8].astype(np.uint64)
+            word = (word >> np.uint64(off)) | (prev << np.uint64(64 - off))
+            off = 0
+        return word, off
 
     def physical(self, data: bytes | bytearray) -> tuple[Any, ...]:
         return tuple(r * s + o for r, (s, o) in zip(self.raw(data), self._scales, strict=True))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from candrive.codec.codec import Codec
+from candrive.codec.codec import Codec, out_frame
 from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue
 from candrive.frames import HostCommand, OutFrame
 
@@ -44,10 +44,8 @@ class Peer:
         for role, raw in raws.items():
             r = self.roles[role]
             by_msg.setdefault(r.message.name, (r.message, {}))[1][r.signal.name] = raw
-        return [
-            OutFrame(m.frame_id, self._encoder(m).pack(v), m.is_extended_frame)
-            for m, v in by_msg.values()
-        ]
+        brs = self.codec.cfg.can.fd_brs
+        return [out_frame(m, self._encoder(m).pack(v), brs) for m, v in by_msg.values()]
 
     def encode(self, values: Mapping[str, float]) -> list[OutFrame]:
         """Frames carrying these roles' values (clamped into their signals' ranges)."""
@@ -78,12 +76,17 @@ class Peer:
     def command_ids(self) -> frozenset[int]:
         return frozenset(self._cmd_decoders)
 
-    def decode_command(self, arbitration_id: int, data: bytes) -> dict[str, float | None] | None:
-        """A command frame as the drive reads it: {role: value}; HOLD reads as None."""
+    def decode_command(
+        self, arbitration_id: int, data: bytes, is_fd: bool | None = None
+    ) -> dict[str, float | None] | None:
+        """A command frame as the drive reads it: {role: value}; HOLD reads as None.
+        With ``is_fd``, a frame whose FD flag is not its message's is refused (None)."""
         entry = self._cmd_decoders.get(arbitration_id)
         if entry is None:
             return None
         names, dec = entry
+        if is_fd is not None and is_fd != dec.message.is_fd:
+            return None
         if len(data) < dec.length:
             return None
         hold = self.codec.kind.hold_raw

@@ -163,6 +163,14 @@ def _resolve(
         mdef = defs.get(msg.name)
         if mdef is None:
             mdef = defs[msg.name] = message_def(msg, sources[msg.name])
+        most = 64 if mdef.is_fd else 8
+        if mdef.length > most:
+            what = "a CAN FD" if mdef.is_fd else "a classic CAN (not FD: VFrameFormat)"
+            raise role_error(
+                cfg,
+                name,
+                f"{msg.name} is {what} message of {mdef.length} bytes; it carries {most} at most",
+            )
         roles[name] = Role(name, spec, mdef, mdef.signal(sig.name), "rx" if name in rx else "tx")
     return roles
 
