@@ -33,6 +33,7 @@ class Line:
     extended: bool = False
     remote: bool = False
     fd: bool = False
+    fd_flags: int = 0  # CAN FD: 1 BRS, 2 ESI
     error: bool = False
     channel: str = "can0"
     raw: str | None = None  # a literal (possibly malformed) line instead
@@ -50,7 +51,7 @@ class Line:
         if self.remote:
             body = "R"
         elif self.fd:
-            body = "#0" + self.data.hex().upper()
+            body = f"#{self.fd_flags:X}" + self.data.hex().upper()
         else:
             body = self.data.hex().upper()
         return f"{ts} {self.channel} {ident}#{body}"

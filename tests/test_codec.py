@@ -180,3 +180,84 @@ def test_articulated_joint_beyond_half_pi_is_out_of_range(art_codec: Codec) -> N
         art_codec.classify(RawFrame(0x110, m.encode({"Speed": 1.0, "JointAngle": -2.0})))[0]
         is FrameClass.OUT_OF_RANGE
     )
+
+
+# CAN FD ------------------------------------------------------------------------------
+
+FD_CFG = ROOT / "config" / "diffdrive-fd.yaml"
+
+
+def _fd_codec(tmp: Path, edit: dict[str, Any] | None = None, dbc: str | None = None) -> Codec:
+    import yaml
+
+    data = yaml.safe_load(FD_CFG.read_text())
+    data["can"]["dbc"] = str(ROOT / "dbc" / "diffdrive-fd.dbc")
+    if dbc is not None:
+        (tmp / "fd.dbc").write_text(dbc)
+        data["can"]["dbc"] = str(tmp / "fd.dbc")
+    for key, value in (edit or {}).items():
+        data["can"][key] = value
+    path = tmp / "fd.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return load_codec(load_config(path))
+
+
+def test_fd_messages_are_received_from_fd_frames_only(tmp_path: Path) -> None:
+    """docs/protocol.md, "Frame classes": on our IDs the FD flag must be our message's;
+    on other IDs of an FD bus either kind is normal traffic."""
+    codec = _fd_codec(tmp_path)
+    assert codec.uses_fd and codec.payload_width == 64
+    counts = (
+        bytes(8)
+        + (1000).to_bytes(4, "little", signed=True)
+        + (-7).to_bytes(4, "little", signed=True)
+    )
+    for n in (16, 20, 24, 32, 48, 64):  # DLC 10..15, padded frames are accepted
+        cls, payload = codec.classify(RawFrame(0x100, counts + bytes(n - 16), is_fd=True))
+        assert cls is FrameClass.FEEDBACK and payload[:2] == (1000, -7)
+    c = codec.classify
+    assert c(RawFrame(0x100, counts[:12], is_fd=True))[0] is FrameClass.WRONG_DLC  # DLC 9
+    assert c(RawFrame(0x100, counts[:8]))[0] is FrameClass.FD_UNEXPECTED  # classic frame
+    assert c(RawFrame(0x300, bytes(8), is_fd=True))[0] is FrameClass.FD_UNEXPECTED
+    assert c(RawFrame(0x301, bytes([1])))[0] is FrameClass.COMMAND_INPUT  # host: classic
+    assert c(RawFrame(0x200, bytes(12), is_fd=True))[0] is FrameClass.OWN_OUTPUT
+    assert c(RawFrame(0x200, bytes(8)))[0] is FrameClass.FD_UNEXPECTED
+    assert c(RawFrame(0x555, bytes(64), is_fd=True))[0] is FrameClass.UNKNOWN_ID
+    assert c(RawFrame(0x100, bytes(16), True, is_fd=True))[0] is FrameClass.EXTENDED_COLLISION
+    # the same frames on a classic robot: every FD frame is fd_unexpected, as ever
+    classic = load_codec(load_config(ROOT / "config" / "diffdrive.yaml"))
+    assert not classic.uses_fd and classic.payload_width == 8
+    for fid in (0x100, 0x300, 0x555):
+        assert classic.classify(RawFrame(fid, bytes(8), is_fd=True))[0] is FrameClass.FD_UNEXPECTED
+
+
+@pytest.mark.parametrize("brs", [True, False])
+def test_fd_messages_go_out_as_fd_frames_with_brs_as_configured(tmp_path: Path, brs: bool) -> None:
+    codec = _fd_codec(tmp_path, {"fd_brs": brs})
+    (cmd,) = codec.pack({"left_speed_cmd": 100, "right_speed_cmd": -100, "cmd_alive": 3})
+    assert cmd == OutFrame(0x200, cmd.data, False, True, brs) and len(cmd.data) == 12
+    assert cmd.data[:5] == bytes([100, 0, 0x9C, 0xFF, 3]) and not any(cmd.data[5:])
+    for f in codec.encode_pose(1.0, 2.0, 0.5) + codec.encode_status(1, 0, 0, 2, 3):
+        assert not f.is_fd and not f.bitrate_switch  # classic messages stay classic
+
+
+def test_an_fd_payload_is_padded_to_a_length_a_dlc_gives(tmp_path: Path) -> None:
+    dbc = (ROOT / "dbc" / "diffdrive-fd.dbc").read_text()
+    dbc = dbc.replace(
+        "BO_ 512 WHEEL_SPEED_CMD: 12 CANDRIVE", "BO_ 512 WHEEL_SPEED_CMD: 10 CANDRIVE"
+    )
+    codec = _fd_codec(tmp_path, dbc=dbc)
+    (cmd,) = codec.pack({"left_speed_cmd": 1, "right_speed_cmd": 1, "cmd_alive": 1})
+    assert cmd.is_fd and len(cmd.data) == 12
+
+
+def test_a_classic_message_longer_than_8_bytes_is_refused(tmp_path: Path) -> None:
+    from candrive.errors import ConfigError
+
+    dbc = (
+        (ROOT / "dbc" / "diffdrive-fd.dbc")
+        .read_text()
+        .replace('BA_ "VFrameFormat" BO_ 512 14;', "")
+    )
+    with pytest.raises(ConfigError, match=r"WHEEL_SPEED_CMD is a classic CAN .* of 12 bytes"):
+        _fd_codec(tmp_path, dbc=dbc)

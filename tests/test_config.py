@@ -201,7 +201,7 @@ def test_missing_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert capsys.readouterr().err.strip() == f"candrive: {tmp_path / 'none.yaml'}: no such file"
 
 
-@pytest.mark.parametrize("name", ["diffdrive.yaml", "articulated.yaml"])
+@pytest.mark.parametrize("name", ["diffdrive.yaml", "articulated.yaml", "diffdrive-fd.yaml"])
 def test_shipped_configs_pass_check(name: str) -> None:
     r = subprocess.run(
         [sys.executable, "-m", "candrive", "check", "--config", str(ROOT / "config" / name)],
@@ -212,6 +212,11 @@ def test_shipped_configs_pass_check(name: str) -> None:
     assert r.returncode == 0, r.stderr
     assert r.stdout.rstrip().endswith("OK")
     assert "feedback timeout 0.2 s (derived" in r.stdout
+    # CAN FD: the bus line and each FD message marked where it is shown
+    fd = name == "diffdrive-fd.yaml"
+    assert ("bus      CAN FD" in r.stdout) == fd
+    assert ("WHEEL_ENCODERS FD " in r.stdout and "WHEEL_SPEED_CMD FD " in r.stdout) == fd
+    assert "GOAL_POSE FD" not in r.stdout
 
 
 def test_bad_config_process_exit_code_is_78(tmp_path: Path) -> None:
@@ -373,3 +378,10 @@ def test_hostile_configs_are_config_errors(tmp_path: Path, text: str, says: str)
     with pytest.raises(ConfigError) as e:
         load_config(path)
     assert says in str(e.value)
+
+
+def test_can_fd_brs_defaults_to_true_and_must_be_a_boolean(tmp_path: Path) -> None:
+    assert load_config(write_config(tmp_path)).can.fd_brs is True
+    assert load_config(write_config(tmp_path, edit={"can.fd_brs": False})).can.fd_brs is False
+    with pytest.raises(ConfigError, match="can.fd_brs"):
+        load_config(write_config(tmp_path, edit={"can.fd_brs": "yes"}))

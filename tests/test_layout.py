@@ -128,3 +128,58 @@ def test_a_signalling_nan_decodes_quietly() -> None:
         warnings.simplefilter("error")
         (arr,) = dec.raw_batch(snan)
     assert math.isnan(arr[0]) and math.isnan(dec.raw(snan[0].tobytes())[0])
+
+
+@st.composite
+def fd_message(draw: st.DrawFn) -> Any:
+    """A CAN FD message of 12–64 bytes with up to three signals anywhere in it, of one
+    byte order, up to 64 bits each (unaligned ones straddle nine bytes)."""
+    from cantools.database.can import Message, Signal
+
+    length = draw(st.sampled_from([12, 16, 20, 24, 32, 48, 64]))
+    be = draw(st.booleans())
+    sigs = []
+    pos = draw(st.integers(0, 8 * length - 1))  # LE bit numbering, or MSB-first for BE
+    for i in range(draw(st.integers(1, 3))):
+        room = 8 * length - pos
+        if room < 1:
+            break
+        bits = draw(st.integers(1, min(64, room)))
+        start = 8 * (pos // 8) + 7 - pos % 8 if be else pos  # cantools' start: BE's MSB
+        sigs.append(
+            Signal(
+                f"S{i}",
+                start,
+                bits,
+                byte_order="big_endian" if be else "little_endian",
+                is_signed=draw(st.booleans()),
+            )
+        )
+        pos += bits + draw(st.integers(0, 40))
+    return Message(0x123, "FD", length, sigs, is_fd=True, strict=False)
+
+
+@settings(max_examples=300)
+@given(fd_message(), st.data())
+def test_fd_payloads_decode_as_cantools_one_by_one_and_in_arrays(m: Any, data: Any) -> None:
+    """Big-endian shifts depend on the message length: up to 64 bytes, the scalar and the
+    array decoders equal cantools, and encoding round-trips."""
+    import numpy as np
+
+    md = message_def(m, Path("fd.dbc"))
+    assert md.is_fd and md.length == m.length
+    rows = [data.draw(st.binary(min_size=m.length, max_size=m.length)) for _ in range(3)]
+    dec = FastDecoder(md, [s.name for s in m.signals])
+    arr = np.zeros((3, 64), np.uint8)
+    for k, payload in enumerate(rows):
+        arr[k, : m.length] = np.frombuffer(payload, np.uint8)
+    batch = dec.raw_batch(arr)
+    for k, payload in enumerate(rows):
+        ref = m.decode(payload, decode_choices=False, scaling=False)
+        got = dec.raw(payload)
+        for j, s in enumerate(m.signals):
+            assert got[j] == ref[s.name] and int(batch[j][k]) == ref[s.name], s
+    raws = {s.name: data.draw(_raw_strategy(s)) for s in m.signals}
+    packed = FastEncoder(md).pack(raws)
+    assert packed == m.encode(raws, scaling=False, strict=False)
+    assert dict(zip(dec.names, dec.raw(packed), strict=True)) == raws

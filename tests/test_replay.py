@@ -33,6 +33,7 @@ from tests.logsynth import (
     enc_frame,
     machine_state,
     python_can_messages,
+    reference_diff,
     wrapping_start,
     write_log,
 )
@@ -556,3 +557,99 @@ def test_a_log_recorded_without_candump_l_says_so(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert "record with 'candump -L'" in r.stderr, r.stderr
+
+
+# CAN FD ------------------------------------------------------------------------------
+
+FD_CFG = ROOT / "config" / "diffdrive-fd.yaml"
+
+
+def fd_robot_lines(incs: list[tuple[int, int]], start: int, seed: int) -> tuple[list[Line], dict]:
+    """The FD robot's log (docs/protocol.md, "Frame classes"): 16-byte FD feedback with
+    the counters in bytes 8–15, sent at every FD length from 16 up (DLC 10–15, padded
+    with noise), among FD and classic traffic of other nodes and, on our IDs, frames of
+    the wrong kind: classic feedback, a 12-byte FD feedback frame (DLC 9: wrong_dlc), FD
+    frames on the classic host messages, classic and FD wheel commands."""
+    rng = random.Random(seed)
+    lines: list[Line] = []
+    cl = cr = start
+    t = T0_US
+    want = {"fd_unexpected": 0, "wrong_dlc": 0, "own_output": 0, "unknown_id": 0}
+
+    def fb(t_us: int, left: int, right: int, length: int, flags: int = 1) -> Line:
+        head = bytes(rng.randrange(256) for _ in range(8))
+        pad = bytes(rng.randrange(256) for _ in range(length - 16))
+        return Line(t_us, 0x100, head + enc_frame(left, right) + pad, fd=True, fd_flags=flags)
+
+    lengths = [16, 20, 24, 32, 48, 64]
+    lines.append(fb(t, cl, cr, 16))
+    for k, (a, b) in enumerate(incs):
+        t += 10_000
+        cl += a
+        cr += b
+        lines.append(fb(t, cl, cr, lengths[k % len(lengths)], flags=k % 4))
+        bogus = enc_frame(cl + 5000, cr - 7000)  # implausible nowhere, wrong everywhere
+        if k % 37 == 3:  # a classic frame on the FD feedback ID
+            lines.append(Line(t + 1, 0x100, bogus))
+            want["fd_unexpected"] += 1
+        if k % 41 == 5:  # DLC 9: 12 bytes, shorter than the 16-byte message
+            lines.append(Line(t + 2, 0x100, bytes(4) + bogus, fd=True, fd_flags=1))
+            want["wrong_dlc"] += 1
+        if k % 43 == 7:  # an FD frame on a classic message's ID: a goal, a RESET_POSE
+            lines.append(Line(t + 3, 0x300, bytes(8), fd=True, fd_flags=1))
+            lines.append(Line(t + 4, 0x301, bytes([4]), fd=True))
+            want["fd_unexpected"] += 2
+        if k % 47 == 9:  # our FD command from another node; and a classic one
+            lines.append(Line(t + 5, 0x200, bytes(12), fd=True, fd_flags=1))
+            lines.append(Line(t + 6, 0x200, bytes(8)))
+            want["own_output"] += 1
+            want["fd_unexpected"] += 1
+        if k % 5 == 0:  # other nodes' FD and classic traffic on an FD bus
+            n = rng.choice(lengths + [0, 3, 8, 12])
+            lines.append(Line(t + 7, 0x2A0, bytes(rng.randrange(256) for _ in range(n)), fd=True))
+            lines.append(Line(t + 8, 0x3F5, bytes(rng.randrange(9))))
+            want["unknown_id"] += 2
+    return lines, want
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_fd_robot_replay_equals_the_mpmath_reference(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Both paths, on the FD robot's log with every FD length and the wrong frame kinds
+    on our IDs, give the pose mpmath computes from the accepted counts (1e-9 m)."""
+    incs = diff_motion(seed=seed, nframes=2500)
+    lines, want = fd_robot_lines(incs, wrapping_start(incs), seed)
+    log = tmp_path / "fd.log"
+    write_log(log, lines)
+    monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 8192)  # FD and classic chunks both
+    fast, ref = compare_paths(capsys, tmp_path, FD_CFG, [log])
+    cfg = load_config(FD_CFG)
+    exact = reference_diff(incs, cfg.robot.meters_per_count, cfg.robot.wheel_separation_m)
+    for j in (fast, ref):
+        assert j["frames"]["feedback"] == len(incs) + 1
+        for cls, n in want.items():
+            assert j["frames"][cls] == n, cls
+        assert j["frames"]["malformed_line"] == 0 and j["frames"]["command_input"] == 0
+        p = j["final_pose"]
+        assert abs(p["x"] - exact["x"]) <= 1e-9 and abs(p["y"] - exact["y"]) <= 1e-9
+        assert abs(math.remainder(p["theta"] - exact["theta"], 2 * math.pi)) <= 1e-9
+        assert math.isclose(j["distance_m"], exact["distance_m"], rel_tol=1e-12)
+
+
+def test_a_classic_config_keeps_calling_every_fd_frame_unexpected(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """On a classic robot an FD frame is fd_unexpected whatever its ID, as before CAN FD
+    messages existed: of the FD robot's log only its classic frames count."""
+    incs = diff_motion(seed=4, nframes=300)
+    lines, _ = fd_robot_lines(incs, 0, 4)
+    log = tmp_path / "fd.log"
+    write_log(log, lines)
+    fast, _ = compare_paths(capsys, tmp_path, DIFF_CFG, [log])
+    n_fd = sum(ln.fd for ln in lines)
+    classic_fb = sum(not ln.fd and ln.can_id == 0x100 for ln in lines)
+    f = fast["frames"]
+    assert f["fd_unexpected"] == n_fd > 0
+    assert f["feedback"] + f["glitch"] == classic_fb > 0
+    assert f["own_output"] == sum(not ln.fd and ln.can_id == 0x200 for ln in lines) > 0

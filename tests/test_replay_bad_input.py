@@ -22,7 +22,7 @@ from candrive.config import Config
 from candrive.configfile import load_config
 from candrive.replay import Replayer, ReplayOptions, RowSink
 from tests.conftest import ROOT
-from tests.logsynth import diff_log_lines
+from tests.logsynth import diff_log_lines, enc_frame
 
 DIFF_CFG = ROOT / "config" / "diffdrive.yaml"
 
@@ -369,3 +369,78 @@ def test_id_with_eff_flag_bits_classified_alike_on_both_paths(
     fast = both_paths(capsys, log)
     assert fast["frames"]["malformed_line"] == 2 and fast["frames"]["extended_collision"] == 0
     strict_both(capsys, log)
+
+
+# CAN FD lines ------------------------------------------------------ both paths agree
+
+FD_CFG = ROOT / "config" / "diffdrive-fd.yaml"
+
+
+@cache
+def _configs() -> tuple[tuple[Config, Codec], ...]:
+    """The classic and the CAN FD differential configs with their codecs."""
+    return tuple((c, load_codec(c)) for c in map(load_config, (DIFF_CFG, FD_CFG)))
+
+
+@st.composite
+def mixed_fd_log(draw: st.DrawFn) -> bytes:
+    """Feedback of both robots (classic 8-byte, FD 16-byte with the counts in bytes
+    8–15) among FD and classic frames on our IDs and others, of every length, some
+    mutated."""
+    lines: list[str] = []
+    left = right = draw(st.integers(-(2**31), 2**31 - 1))
+    t = 1_765_500_000_000_000
+    ids = [0x100, 0x200, 0x300, 0x301, 0x302, 0x180, 0x2A0, 0x7FF]
+    for _ in range(draw(st.integers(1, 40))):
+        t += draw(st.integers(-2000, 20_000))
+        ts = f"({t // 1_000_000}.{t % 1_000_000:06d}) can0 "
+        kind = draw(st.sampled_from(["fb_fd", "fb_fd", "fb", "fd", "classic", "mutated"]))
+        if kind in ("fb", "fb_fd"):
+            left += draw(st.integers(-150, 150))
+            right += draw(st.integers(-150, 150))
+            counts = enc_frame(left, right).hex()
+            if kind == "fb":
+                lines.append(f"{ts}100#{counts}")
+            else:
+                n = draw(st.sampled_from([8, 12, 16, 20, 24, 32, 48, 64, 10, 17]))
+                payload = (bytes(8).hex() + counts + bytes(64).hex())[: 2 * n]
+                lines.append(f"{ts}100##{draw(st.integers(0, 3))}{payload}")
+        else:
+            ident = draw(st.sampled_from(ids))
+            n = draw(st.integers(0, 64 if kind == "fd" else 8))
+            data = draw(st.binary(min_size=n, max_size=n)).hex().upper()
+            body = f"#{draw(st.sampled_from('0123'))}{data}" if kind == "fd" else data
+            line = f"{ts}{ident:03X}#{body}"
+            if kind == "mutated":
+                pos = draw(st.integers(0, len(line)))
+                line = line[:pos] + draw(st.sampled_from([*"G#R 9"])) + line[pos + 1 :]
+            lines.append(line)
+    return ("\n".join(lines) + "\n").encode()
+
+
+@settings(max_examples=150)
+@given(mixed_fd_log(), st.sampled_from([0, 1]), st.sampled_from([256, 4096]))
+def test_fast_and_reference_paths_agree_on_mixed_fd_logs(
+    tmp_path_factory: pytest.TempPathFactory, text: bytes, which: int, chunk: int
+) -> None:
+    """Frame class for frame class and pose for pose, on the classic and the FD robot,
+    with FD and classic lines in one chunk or in chunks of their own."""
+    from candrive import replay as replay_mod
+
+    log = tmp_path_factory.mktemp("fdfuzz") / "f.log"
+    log.write_bytes(text)
+    cfg, codec = _configs()[which]
+    out = []
+    saved = replay_mod.CHUNK_BYTES
+    try:
+        replay_mod.CHUNK_BYTES = chunk
+        for fast in (True, False):
+            out.append(Replayer(cfg, codec, ReplayOptions(fast=fast), RowSink(None)).run([log]))
+    finally:
+        replay_mod.CHUNK_BYTES = saved
+    a, b = out
+    assert a.frames == b.frames
+    assert a.updates == b.updates
+    assert a.final_pose.x == pytest.approx(b.final_pose.x, abs=1e-9)
+    assert a.final_pose.y == pytest.approx(b.final_pose.y, abs=1e-9)
+    assert [m[1] for m in a.malformed] == [m[1] for m in b.malformed]

@@ -18,7 +18,7 @@ import pytest
 import candrive.daemon as dmod
 import candrive.sources as smod
 from candrive.control.supervisor import Fault, State
-from candrive.frames import HostCommand
+from candrive.frames import FrameClass, HostCommand
 from candrive.sources import RawSocketSource, read_interval_s
 from candrive.systemd import SdNotify
 from tests.conftest import notify_socket
@@ -705,3 +705,33 @@ def test_without_kernel_timestamps_frames_are_read_as_they_come(
     assert d.core.pose.x > 0.0
     # read on arrival: most reads found one frame (at the ticks alone, they would be 10)
     assert sum(1 for n in reads if n == 1) >= 60, reads
+
+
+def test_the_fd_robot_reaches_a_goal_with_fd_frames_both_ways(tmp_path: Path) -> None:
+    """config/diffdrive-fd.yaml: the sim's feedback and the daemon's wheel commands are
+    CAN FD frames (the commands with BRS), the host's classic frames still work."""
+    import dataclasses
+
+    from candrive.configfile import load_config
+    from tests.conftest import ROOT
+
+    base = daemon_config(tmp_path)
+    cfg = load_config(ROOT / "config" / "diffdrive-fd.yaml")
+    cfg = dataclasses.replace(cfg, state=base.state, control=base.control)
+
+    async def body() -> None:
+        async with running(cfg) as (daemon, _node, host):
+            host.goal(0.5, 0.2, 0.5)
+            assert await wait_for(lambda: daemon.core.controller.goals_reached == 1, 30)
+            fb = host.frames(0x100)
+            cmd = host.frames(0x200)
+            assert fb and all(m.is_fd and len(m.data) == 16 for _, m in fb)
+            assert cmd and all(m.is_fd and m.bitrate_switch and len(m.data) == 12 for _, m in cmd)
+            assert all(not m.is_fd for _, m in host.frames(0x180))
+            snap = daemon.core.snapshot(time.monotonic())
+            assert snap.frames[FrameClass.FD_UNEXPECTED.value] == 0 and snap.rejected == 0
+            assert snap.frames[FrameClass.FEEDBACK.value] > 50
+            p = daemon.core.pose
+            assert abs(p.x - 0.5) < 0.011 and abs(p.y - 0.2) < 0.011
+
+    arun(body())

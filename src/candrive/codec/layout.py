@@ -261,10 +261,10 @@ class FastDecoder:
         # big-endian int of the payload: bit k lives in byte n − 1 − k // 8
         last = n - 1 - f.shift // 8  # the byte holding the field's least significant bit
         off = f.shift % 8
-        word = np.ascontiguousarray(d[:, 8 + last - 7 : 16 + last]).view(">u8").reshape(-1)
+        word = np.ascontiguousarray(d[:, 1 + last : 9 + last]).view(">u8").reshape(-1)
         word = word.astype(np.uint64)
         if off + f.length > 64:
-            prev = d[:, 8 + last - 8].astype(np.uint64)
+            prev = d[:, last].astype(np.uint64)
             word = (word >> np.uint64(off)) | (prev << np.uint64(64 - off))
             off = 0
         return word, off
