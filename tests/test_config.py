@@ -383,5 +383,5 @@ def test_hostile_configs_are_config_errors(tmp_path: Path, text: str, says: str)
 def test_can_fd_brs_defaults_to_true_and_must_be_a_boolean(tmp_path: Path) -> None:
     assert load_config(write_config(tmp_path)).can.fd_brs is True
     assert load_config(write_config(tmp_path, edit={"can.fd_brs": False})).can.fd_brs is False
-    with pytest.raises(ConfigError, match="can.fd_brs"):
+    with pytest.raises(ConfigError, match=r"can\.fd_brs"):
         load_config(write_config(tmp_path, edit={"can.fd_brs": "yes"}))

@@ -605,7 +605,7 @@ def fd_robot_lines(incs: list[tuple[int, int]], start: int, seed: int) -> tuple[
             want["own_output"] += 1
             want["fd_unexpected"] += 1
         if k % 5 == 0:  # other nodes' FD and classic traffic on an FD bus
-            n = rng.choice(lengths + [0, 3, 8, 12])
+            n = rng.choice([*lengths, 0, 3, 8, 12])
             lines.append(Line(t + 7, 0x2A0, bytes(rng.randrange(256) for _ in range(n)), fd=True))
             lines.append(Line(t + 8, 0x3F5, bytes(rng.randrange(9))))
             want["unknown_id"] += 2
