@@ -470,3 +470,70 @@ def test_frames_the_kernel_drops_are_counted() -> None:
     finally:
         bus.shutdown()
         tx.shutdown()
+
+
+def fd_vcan_config(tmp: Path) -> Path:
+    """config/diffdrive-fd.yaml on socketcan vcan0, as :func:`vcan_config` edits it."""
+    import yaml
+
+    data = yaml.safe_load((ROOT / "config" / "diffdrive-fd.yaml").read_text())
+    data["can"].update(
+        interface="socketcan", channel=VCAN, dbc=str(ROOT / "dbc" / "diffdrive-fd.dbc")
+    )
+    data["state"].update(file=str(tmp / "state.json"), interval_s=0.5)
+    data["control"]["feedback_timeout_s"] = 1.0
+    path = tmp / "robot-fd.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> None:
+    """`candrive run` and `candrive sim` for the CAN FD robot on vcan0 with `mtu 72`: FD
+    feedback in, FD commands with BRS out, the host's classic goal, a goal reached; the
+    candump -L log (``##`` lines) replays to the daemon's final POSE."""
+    require_vcan()
+    cfg = fd_vcan_config(tmp_path)
+    ip("link", "set", VCAN, "down")
+    ip("link", "set", VCAN, "mtu", "72")
+    ip("link", "set", VCAN, "up")
+    try:
+        dump = Candump(tmp_path)
+        with Monitor() as mon:  # a classic socket: it sees the classic host messages only
+            daemon = Daemon(cfg, tmp_path)
+            sim = Sim(cfg, tmp_path)
+            try:
+
+                def fed() -> bool:  # NO_FEEDBACK_YET (warning bit 0) has cleared
+                    s = mon.status()
+                    return s is not None and not int(s["Warnings"]) & 1
+
+                mon.wait("the daemon's first FD feedback", fed, START_TIMEOUT_S)
+                t = time.time()
+                goal(0.5, 0.2, 0.0)
+                status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+                assert status["GoalsReached"] == 1 and status["Faults"] == 0
+                time.sleep(0.5)
+            finally:
+                assert sim.stop() == 0, sim.output()
+                time.sleep(0.5)
+                assert daemon.stop() == 0, daemon.output()
+                dump.stop(signal.SIGINT)
+        text = dump.path.read_text().splitlines()
+        fb = [ln for ln in text if " 100##" in ln]
+        cmd = [ln for ln in text if " 200##" in ln]
+        assert fb and all(len(ln.split("##")[1]) == 1 + 32 for ln in fb)  # 16 bytes
+        assert cmd and all(ln.split("##")[1][0] == "1" for ln in cmd)  # BRS on
+        assert all(len(ln.split("##")[1]) == 1 + 24 for ln in cmd)  # 12 bytes: DLC 9
+        assert not any(" 100#" in ln and "##" not in ln for ln in text)
+        pose = last_pose(dump.frames())  # POSE stays classic
+        assert math.hypot(pose["X"] - 0.5, pose["Y"] - 0.2) <= 0.02
+        res = replay(cfg, dump.path)
+        assert_pose_equal(pose, res["final_pose"])
+        assert res["frames"]["fd_unexpected"] == 0
+        summary = daemon.summary()
+        assert summary["feedback"] == len(fb) == res["frames"]["feedback"] == sim.sent()
+        assert summary.get("fd_unexpected", 0) == 0
+    finally:
+        ip("link", "set", VCAN, "down")
+        ip("link", "set", VCAN, "mtu", "16")
+        ip("link", "set", VCAN, "up")
