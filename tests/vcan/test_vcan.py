@@ -522,7 +522,8 @@ def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> Non
         fb = [ln for ln in text if " 100##" in ln]
         cmd = [ln for ln in text if " 200##" in ln]
         assert fb and all(len(ln.split("##")[1]) == 1 + 32 for ln in fb)  # 16 bytes
-        assert cmd and all(ln.split("##")[1][0] == "1" for ln in cmd)  # BRS on
+        # the flags nibble: 1 BRS, 2 ESI, 4 FDF (this kernel marks FD frames so)
+        assert cmd and all(int(ln.split("##")[1][0], 16) & 1 for ln in cmd)  # BRS on
         assert all(len(ln.split("##")[1]) == 1 + 24 for ln in cmd)  # 12 bytes: DLC 9
         assert not any(" 100#" in ln and "##" not in ln for ln in text)
         pose = last_pose(dump.frames())  # POSE stays classic
