@@ -43,6 +43,9 @@ def render(cfg: Config, codec: Codec, out: TextIO) -> None:
         f"nodes: {nodes}; "
         f"our node: {cfg.can.node})\n"
     )
+    if codec.uses_fd:
+        brs = "with" if cfg.can.fd_brs else "without"
+        w(f"bus      CAN FD: FD messages are sent {brs} bit-rate switch (can.fd_brs)\n")
     w(f"robot    {kind.name}\n")
     fb = [rm[n] for n in kind.feedback_roles]
     msgs = sorted({(r.message.frame_id, r.message.name, r.message.cycle_time) for r in fb})

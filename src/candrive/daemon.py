@@ -243,6 +243,7 @@ class Daemon:
                 bitrate=self.cfg.can.bitrate,
                 filter_ids=self.codec.input_ids | self.codec.output_ids,
                 filter_masks=self.codec.j1939_filters,
+                fd=self.codec.uses_fd,
             )
         except (can.CanError, OSError, ValueError, ImportError) as e:
             self.bus = None
@@ -481,6 +482,7 @@ async def zero_once(cfg: Config, interface: str | None, channel: str | None) -> 
             bitrate=cfg.can.bitrate,
             filter_ids=codec.feedback_ids,
             filter_masks=codec.j1939_filters,
+            fd=codec.uses_fd,
         )
     except (can.CanError, OSError, ValueError, ImportError) as e:
         log.error(

@@ -11,8 +11,10 @@ frame that passes them all is decoded; its payload decides between ``out_of_rang
 
 What a frame's ID means to us comes from :class:`IdTable`: one of our inputs (with the
 length it needs), one of our outputs, another ECU's, or a collision — the ID value of
-one of our messages with the other IDE flag.  J1939 messages match by PGN and source
-address whatever the priority (``docs/protocol.md``, "SAE J1939").
+one of our messages with the other IDE flag — and which FD flag a frame on it must carry
+(``docs/protocol.md``, "Frame classes": on our IDs our message's; on other IDs none on
+a classic bus, either on a bus where one of our messages is FD).  J1939 messages match
+by PGN and source address whatever the priority (``docs/protocol.md``, "SAE J1939").
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from candrive.frames import FrameClass
 
 # what an ID is to us
 NOT_OURS, OUTPUT, INPUT, COLLIDES = 0, 1, 2, 3
+# the FD flag a frame on an ID must carry: classic, FD, or either (other IDs on an FD bus)
+CLASSIC, FD, EITHER = 0, 1, 2
 
 
 class Facts(NamedTuple):
@@ -39,12 +43,13 @@ class Facts(NamedTuple):
     role: Any  # NOT_OURS, OUTPUT, INPUT or COLLIDES (IdTable)
     n: Any  # data length in bytes
     need: Any  # the length the message needs (inputs)
+    want_fd: Any = CLASSIC  # CLASSIC, FD or EITHER: the FD flag the ID expects (IdTable)
 
 
 ORDER: tuple[tuple[FrameClass, Callable[[Facts], Any]], ...] = (
     (FrameClass.ERROR_FRAME, lambda f: f.err),
     (FrameClass.REMOTE, lambda f: f.rtr),
-    (FrameClass.FD_UNEXPECTED, lambda f: f.fd),
+    (FrameClass.FD_UNEXPECTED, lambda f: (f.want_fd != EITHER) & (f.fd != (f.want_fd == FD))),
     (FrameClass.EXTENDED_COLLISION, lambda f: f.role == COLLIDES),
     (FrameClass.UNKNOWN_ID, lambda f: f.role == NOT_OURS),
     (FrameClass.OWN_OUTPUT, lambda f: f.role == OUTPUT),
@@ -68,20 +73,24 @@ def first_class(f: Facts) -> FrameClass | None:
 class FirstClass:
     """:func:`first_class` with its answers kept: the facts of real traffic take few
     values (a handful of roles and lengths), so the table is evaluated once per
-    combination.  At most 4 roles × 2³ flags × 65 lengths × the distinct needed lengths
-    are kept, whatever arrives."""
+    combination.  At most 4 roles × 3 expected FD flags × 2³ flags × 65 lengths × the
+    distinct needed lengths are kept, whatever arrives."""
 
     MISS = object()
 
     def __init__(self) -> None:
-        # (role, need, err, rtr, fd, n) → class; read directly by the per-frame hot path
-        self.memo: dict[tuple[int, int, bool, bool, bool, int], Any] = {}
+        # (role, need, want_fd, err, rtr, fd, n) → class; read directly by the per-frame
+        # hot path
+        self.memo: dict[tuple[int, int, int, bool, bool, bool, int], Any] = {}
 
-    def __call__(self, role: int, need: int, err: bool, rtr: bool, fd: bool, n: int) -> Any:
-        key = (role, need, bool(err), bool(rtr), bool(fd), n)
+    def __call__(
+        self, role: int, need: int, want_fd: int, err: bool, rtr: bool, fd: bool, n: int
+    ) -> Any:
+        key = (role, need, want_fd, bool(err), bool(rtr), bool(fd), n)
         cls = self.memo.get(key, self.MISS)
         if cls is self.MISS:
-            cls = self.memo[key] = first_class(Facts(key[2], key[3], key[4], role, n, need))
+            f = Facts(key[3], key[4], key[5], role, n, need, want_fd)
+            cls = self.memo[key] = first_class(f)
         return cls
 
 
@@ -93,9 +102,6 @@ def class_codes(f: Facts) -> npt.NDArray[np.int8]:
     return np.select(conds, codes, DECODE).astype(np.int8)
 
 
-_NOT_OURS = (NOT_OURS, 0)
-
-
 def _key(ident: int, extended: bool) -> int:
     return (ident << 1) | int(extended)
 
@@ -103,7 +109,10 @@ def _key(ident: int, extended: bool) -> int:
 class IdTable:
     """What each (ID value, IDE flag) is to us.  ``inputs`` maps an input message's
     (frame ID, extended) to its length; ``outputs`` lists our outputs' (frame ID,
-    extended).  Any of their ID values with the other IDE flag collides.
+    extended); ``fd`` those of our messages that are CAN FD.  Any of their ID values with
+    the other IDE flag collides.  A frame on our ID must carry our message's FD flag; on
+    any other ID it must be classic, unless one of our messages is FD (then the bus is an
+    FD bus and either is normal traffic).
 
     ``j1939`` maps those of them that are J1939 messages to their source address (the
     sending ECU's for inputs, ours for outputs); ``address`` is ours (None: no PDU1
@@ -119,6 +128,7 @@ class IdTable:
         self,
         inputs: Mapping[tuple[int, bool], int],
         outputs: frozenset[tuple[int, bool]],
+        fd: frozenset[tuple[int, bool]] = frozenset(),
         j1939: Mapping[tuple[int, bool], int] | None = None,
         address: int | None = None,
     ) -> None:
@@ -126,29 +136,36 @@ class IdTable:
         self.address = -1 if address is None else address
         self.has_j1939 = bool(j1939)
         self._keys: dict[tuple[int, bool], int] = {}
-        entries: dict[int, tuple[int, int]] = {}
+        other_fd = EITHER if fd else CLASSIC
+        entries: dict[int, tuple[int, int, int]] = {}
         for fid, ext in outputs:
+            want = FD if (fid, ext) in fd else CLASSIC
             for k in self._row_keys(fid, ext, j1939, output=True):
-                entries[k] = (OUTPUT, 0)
+                entries[k] = (OUTPUT, 0, want)
         for (fid, ext), length in inputs.items():
+            want = FD if (fid, ext) in fd else CLASSIC
             for k in self._row_keys(fid, ext, j1939, output=False):
-                entries[k] = (INPUT, length)
+                entries[k] = (INPUT, length, want)
         for fid, ext in set(outputs) | set(inputs):
             other = _key(fid, not ext)
             if other not in entries:
-                entries[other] = (COLLIDES, 0)
+                entries[other] = (COLLIDES, 0, other_fd)
         self._entries = entries
+        self.not_ours = (NOT_OURS, 0, other_fd)
         lut_role = np.zeros(self._LUT, np.int8)
         lut_need = np.zeros(self._LUT, np.int64)
+        lut_fd = np.full(self._LUT, other_fd, np.int8)
         big = sorted(k for k in entries if k >= self._LUT)
-        for k, (role, need) in entries.items():
+        for k, (role, need, want) in entries.items():
             if k < self._LUT:
                 lut_role[k] = role
                 lut_need[k] = need
-        self._lut_role, self._lut_need = lut_role, lut_need
+                lut_fd[k] = want
+        self._lut_role, self._lut_need, self._lut_fd = lut_role, lut_need, lut_fd
         self._big_keys = np.array(big, np.int64)
         self._big_role = np.array([entries[k][0] for k in big], np.int8)
         self._big_need = np.array([entries[k][1] for k in big], np.int64)
+        self._big_fd = np.array([entries[k][2] for k in big], np.int8)
 
     def _row_keys(
         self, fid: int, ext: bool, j1939: Mapping[tuple[int, bool], int], *, output: bool
@@ -164,9 +181,10 @@ class IdTable:
         return [key, j1939_ids.row_key(pg, sa, foreign_da=True)] if output else [key]
 
     @property
-    def entries(self) -> dict[int, tuple[int, int]]:
-        """Table key → (role, needed length), for the per-frame path: the key is
-        ``ID value << 1 | extended``, or for J1939 rows :meth:`match_j1939`'s."""
+    def entries(self) -> dict[int, tuple[int, int, int]]:
+        """Table key → (role, needed length, expected FD flag), for the per-frame path:
+        the key is ``ID value << 1 | extended``, or for J1939 rows :meth:`match_j1939`'s;
+        a key not in it is :attr:`not_ours`."""
         return self._entries
 
     def key_of(self, frame_id: int, extended: bool) -> int:
@@ -184,9 +202,9 @@ class IdTable:
             return k
         return self.match_j1939(ident)
 
-    def lookup(self, ident: int, extended: bool) -> tuple[int, int]:
-        """(role, needed length) of one frame's ID."""
-        return self._entries.get(self.match(ident, extended), _NOT_OURS)
+    def lookup(self, ident: int, extended: bool) -> tuple[int, int, int]:
+        """(role, needed length, expected FD flag) of one frame's ID."""
+        return self._entries.get(self.match(ident, extended), self.not_ours)
 
     def match_arrays(
         self, ident: npt.NDArray[np.int64], extended: npt.NDArray[np.bool_]
@@ -195,33 +213,34 @@ class IdTable:
         ident = ident.astype(np.int64)
         key = (ident << 1) | extended.astype(np.int64)
         if self.has_j1939:
-            role, _ = self.lookup_keys(key)
+            role, _, _ = self.lookup_keys(key)
             j = extended & (role == NOT_OURS)
             key = np.where(j, j1939_ids.match_key(ident, self.address), key)
         return key
 
     def lookup_keys(
         self, key: npt.NDArray[np.int64]
-    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
-        """(role, needed length) of table keys."""
+    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], npt.NDArray[np.int8]]:
+        """(role, needed length, expected FD flag) of table keys."""
         small = key < self._LUT
         idx = np.where(small, key, 0)
         role = self._lut_role[idx]
         need = self._lut_need[idx]
+        want = self._lut_fd[idx]
         if not small.all():
             rows = np.flatnonzero(~small)
-            role[rows] = NOT_OURS
-            need[rows] = 0
+            role[rows], need[rows], want[rows] = self.not_ours
             if self._big_keys.shape[0]:
                 k = key[rows]
                 pos = np.minimum(np.searchsorted(self._big_keys, k), self._big_keys.shape[0] - 1)
                 hit = self._big_keys[pos] == k
                 role[rows[hit]] = self._big_role[pos[hit]]
                 need[rows[hit]] = self._big_need[pos[hit]]
-        return role, need
+                want[rows[hit]] = self._big_fd[pos[hit]]
+        return role, need, want
 
     def lookup_arrays(
         self, ident: npt.NDArray[np.int64], extended: npt.NDArray[np.bool_]
-    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], npt.NDArray[np.int8]]:
         """:meth:`lookup` over arrays."""
         return self.lookup_keys(self.match_arrays(ident, extended))

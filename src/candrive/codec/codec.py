@@ -24,7 +24,6 @@ from candrive.codec.classify import (
     CODE,
     DECODE,
     INPUT,
-    NOT_OURS,
     Facts,
     FirstClass,
     IdTable,
@@ -42,6 +41,7 @@ from candrive.frames import (
     HostCommand,
     OutFrame,
     SetPoseInput,
+    fd_length,
 )
 from candrive.kinds import RobotKind, kind_class
 from candrive.protocol import INPUT_GROUPS, OUTPUT_ROLES
@@ -49,7 +49,6 @@ from candrive.protocol import INPUT_GROUPS, OUTPUT_ROLES
 Decoded = tuple[FrameClass, Any]
 Handler = Callable[[bytes | bytearray], Decoded]
 _FEEDBACK = CODE[FrameClass.FEEDBACK]
-_NOT_OURS = (NOT_OURS, 0)
 _MISS = FirstClass.MISS
 _OUT_OF_RANGE = CODE[FrameClass.OUT_OF_RANGE]
 _COMMAND_INPUT = CODE[FrameClass.COMMAND_INPUT]
@@ -71,6 +70,8 @@ class Codec:
         self._build_input_handlers()
         tx = [r for n, r in roles.roles.items() if r.direction == "tx"]
         outputs = {(r.message.frame_id, r.message.is_extended_frame) for r in tx}
+        ours = [r.message for r in roles.roles.values()]
+        self.fd_keys = frozenset((m.frame_id, m.is_extended_frame) for m in ours if m.is_fd)
         # J1939: our messages go out with our source address; others' keep the DBC's
         self.j1939_address = roles.j1939_address
         self._out_id = {r.message.name: self._send_id(r.message) for r in tx}
@@ -84,6 +85,7 @@ class Codec:
         self.ids = IdTable(
             {k: v[0] for k, v in self._handlers.items()},
             frozenset(outputs),
+            self.fd_keys,
             j1939,
             self.j1939_address,
         )
@@ -92,6 +94,9 @@ class Codec:
         self._feedback_fid = {self.ids.key_of(*k): k[0] for k in self.feedback_keys}
         self._j1939 = self.ids.has_j1939
         self._address = self.ids.address
+        self.uses_fd = bool(self.fd_keys)  # the bus must be opened for CAN FD
+        # the bytes of payload the array paths must carry: 8 unless an input is longer
+        self.payload_width = 64 if max(v[0] for v in self._handlers.values()) > 8 else 8
         self.input_ids = frozenset(fid for fid, _ in self._handlers)
         self.feedback_ids = frozenset(fid for fid, _ in self.feedback_keys)
         self.output_ids = frozenset(self._out_id.values())
@@ -107,6 +112,8 @@ class Codec:
         self._first_class = FirstClass()
         self._memo = self._first_class.memo
         self._entries = self.ids.entries
+        self._not_ours = self.ids.not_ours
+        self._brs = cfg.can.fd_brs
 
     def _send_id(self, m: MessageDef) -> int:
         """The ID one of our messages goes out with: the DBC's, with our source address
@@ -150,12 +157,12 @@ class Codec:
         if hit is None and ext and self._j1939:
             key = self.ids.match_j1939(aid)
             hit = self._entries.get(key)
-        role, need = _NOT_OURS if hit is None else hit
+        role, need, want_fd = self._not_ours if hit is None else hit
         data = frame.data
         err, rtr, fd = frame.is_error_frame, frame.is_remote_frame, frame.is_fd
-        cls = self._memo.get((role, need, err, rtr, fd, len(data)), _MISS)
+        cls = self._memo.get((role, need, want_fd, err, rtr, fd, len(data)), _MISS)
         if cls is _MISS:
-            cls = self._first_class(role, need, err, rtr, fd, len(data))
+            cls = self._first_class(role, need, want_fd, err, rtr, fd, len(data))
         if cls is not None:
             return cls, None
         try:
@@ -171,16 +178,17 @@ class Codec:
         err: npt.NDArray[np.bool_],
         fd: npt.NDArray[np.bool_],
         n: npt.NDArray[np.int64],
-        data8: npt.NDArray[np.uint8],
+        data: npt.NDArray[np.uint8],
     ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], Any, Any]:
-        """:meth:`classify` over arrays (``data8``: (rows, 8), zero-padded beyond each
-        frame's length).  Returns the class codes (indices into ``CLASSES``), the
+        """:meth:`classify` over arrays (``data``: (rows, ≥ 8), zero-padded beyond each
+        frame's length; at least :attr:`payload_width` columns where FD feedback can
+        arrive).  Returns the class codes (indices into ``CLASSES``), the
         feedback rows, and their decoded values as two arrays (the kind's payload
         fields).  Rows of command inputs keep the code of ``command_input``: their
         events are decoded frame by frame, in their place, by :meth:`classify`."""
         keys = self.ids.match_arrays(ident, eff)
-        role, need = self.ids.lookup_keys(keys)
-        codes = class_codes(Facts(err, rtr, fd, role, n, need))
+        role, need, want_fd = self.ids.lookup_keys(keys)
+        codes = class_codes(Facts(err, rtr, fd, role, n, need, want_fd))
         undecided = codes == DECODE
         key_fb = np.zeros(codes.shape[0], bool)
         fid = np.zeros(codes.shape[0], np.int64)  # the DBC frame ID a feedback row matched
@@ -189,7 +197,7 @@ class Codec:
             key_fb |= rows
             fid[rows] = f
         fb_rows = np.flatnonzero(undecided & key_fb)
-        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], data8[fb_rows])
+        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], data[fb_rows])
         codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
         if bad.any():
             keep = ~bad
@@ -232,7 +240,7 @@ class Codec:
         for name, values in by_msg.items():
             enc = self._encoders[name]
             m = enc.message
-            out.append(OutFrame(self._out_id[name], enc.pack(values), m.is_extended_frame))
+            out.append(out_frame(m, enc.pack(values), self._brs, self._out_id[name]))
         return out
 
     def alive_modulus(self) -> int | None:
@@ -277,6 +285,23 @@ class Codec:
     @property
     def output_roles(self) -> tuple[str, ...]:
         return OUTPUT_ROLES
+
+
+def out_frame(m: MessageDef, data: bytes, brs: bool, frame_id: int | None = None) -> OutFrame:
+    """A frame of message ``m``: ``frame_id`` (default the DBC's; a J1939 message's
+    carries the sender's address), its ID type and FD flag as in the DBC, an FD payload
+    padded with zeros to a length CAN FD can carry, the bit-rate switch (``can.fd_brs``)
+    on FD frames only."""
+    fid = m.frame_id if frame_id is None else frame_id
+    if m.is_fd:
+        return OutFrame(
+            fid,
+            data + bytes(fd_length(len(data)) - len(data)),
+            m.is_extended_frame,
+            True,
+            brs,
+        )
+    return OutFrame(fid, data, m.is_extended_frame)
 
 
 def class_of(code: int) -> FrameClass:

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from candrive.codec import j1939
-from candrive.codec.codec import Codec
+from candrive.codec.codec import Codec, out_frame
 from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue
 from candrive.frames import HostCommand, OutFrame
 
@@ -48,8 +48,9 @@ class Peer:
             r = self.roles[role]
             entry = by_msg.setdefault(r.message.name, (r.message, r.direction == "rx", {}))
             entry[2][r.signal.name] = raw
+        brs = self.codec.cfg.can.fd_brs
         return [
-            OutFrame(self._send_id(m, to_us), self._encoder(m).pack(v), m.is_extended_frame)
+            out_frame(m, self._encoder(m).pack(v), brs, self._send_id(m, to_us))
             for m, to_us, v in by_msg.values()
         ]
 
@@ -88,12 +89,17 @@ class Peer:
     def command_ids(self) -> frozenset[int]:
         return frozenset(self._cmd_decoders)
 
-    def decode_command(self, arbitration_id: int, data: bytes) -> dict[str, float | None] | None:
-        """A command frame as the drive reads it: {role: value}; HOLD reads as None."""
+    def decode_command(
+        self, arbitration_id: int, data: bytes, is_fd: bool | None = None
+    ) -> dict[str, float | None] | None:
+        """A command frame as the drive reads it: {role: value}; HOLD reads as None.
+        With ``is_fd``, a frame whose FD flag is not its message's is refused (None)."""
         entry = self._cmd_decoders.get(arbitration_id)
         if entry is None:
             return None
         names, dec = entry
+        if is_fd is not None and is_fd != dec.message.is_fd:
+            return None
         if len(data) < dec.length:
             return None
         hold = self.codec.kind.hold_raw
