@@ -201,7 +201,9 @@ def test_missing_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert capsys.readouterr().err.strip() == f"candrive: {tmp_path / 'none.yaml'}: no such file"
 
 
-@pytest.mark.parametrize("name", ["diffdrive.yaml", "articulated.yaml", "diffdrive-fd.yaml"])
+@pytest.mark.parametrize(
+    "name", ["diffdrive.yaml", "articulated.yaml", "diffdrive-fd.yaml", "wheel-loader-j1939.yaml"]
+)
 def test_shipped_configs_pass_check(name: str) -> None:
     r = subprocess.run(
         [sys.executable, "-m", "candrive", "check", "--config", str(ROOT / "config" / name)],
@@ -211,12 +213,28 @@ def test_shipped_configs_pass_check(name: str) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert r.stdout.rstrip().endswith("OK")
-    assert "feedback timeout 0.2 s (derived" in r.stdout
-    # CAN FD: the bus line and each FD message marked where it is shown
+    timeout = "0.5 s (derived: max(5 × 100 ms" if "j1939" in name else "0.2 s (derived"
+    assert f"feedback timeout {timeout}" in r.stdout
+    # the role table: its header names the columns; each role's row says whether its
+    # message is FD and, for J1939 messages, the PGN, SA and priority
+    lines = r.stdout.splitlines()
+    head = next(ln for ln in lines if ln.startswith("role "))
+    cols = head.split()
+    at = lines.index(head)
+    rows = {ln.split()[0]: ln for ln in lines[at + 2 :] if ln.strip() and ln != "OK"}
+    fd_at = head.index(" fd ") + 1
+    assert "fd" in cols and "j1939" in cols
     fd = name == "diffdrive-fd.yaml"
     assert ("bus      CAN FD" in r.stdout) == fd
-    assert ("WHEEL_ENCODERS FD " in r.stdout and "WHEEL_SPEED_CMD FD " in r.stdout) == fd
-    assert "GOAL_POSE FD" not in r.stdout
+    feedback, command = (
+        ("speed", "speed_cmd") if "speed" in rows else ("left_count", "left_speed_cmd")
+    )
+    for role in (feedback, command):
+        assert rows[role][fd_at : fd_at + 3].strip() == ("yes" if fd else "no"), rows[role]
+    assert rows["goal_x"][fd_at : fd_at + 3].strip() == "no"
+    if "j1939" in name:
+        assert "PGN 65265 (0xFEF1) SA 0x03 P6" in rows["speed"]
+        assert "PGN 61184 (0xEF00) SA 0x80 P3 DA 0x27" in rows["speed_cmd"]
 
 
 def test_bad_config_process_exit_code_is_78(tmp_path: Path) -> None:
