@@ -91,3 +91,25 @@ def test_systemd_tier_installs_exactly_as_readme_says() -> None:
 def test_ci_runs_the_systemd_tier() -> None:
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert "bash tests/systemd_vm/run.sh" in ci
+
+
+def test_bringing_up_your_own_machine_quotes_the_shipped_examples() -> None:
+    """The section's YAML excerpts are the shipped example configs, key for key."""
+    section = README.split("## Bringing up your own machine", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```yaml\n(.*?)\n```", section, flags=re.S)
+    shipped = [ROOT / "tests" / "data" / "exotic.yaml", ROOT / "config" / "wheel-loader-j1939.yaml"]
+    assert len(blocks) == len(shipped)
+
+    def same(excerpt: object, full: object, where: str) -> None:
+        if isinstance(excerpt, dict):
+            assert isinstance(full, dict), where
+            for key, value in excerpt.items():
+                assert key in full, f"{where}.{key}"
+                same(value, full[key], f"{where}.{key}")
+        elif isinstance(excerpt, list) and isinstance(full, list):
+            assert [str(x) for x in excerpt] == [str(x) for x in full], where
+        else:
+            assert excerpt == full, where
+
+    for block, path in zip(blocks, shipped, strict=True):
+        same(yaml.safe_load(block), yaml.safe_load(path.read_text()), path.name)
