@@ -201,11 +201,23 @@ def machine_joint(joint_raw: int) -> bytes:
 SPEED, JOINT = "speed", "joint"
 
 
-def art_split_events(seed: int, seconds: float, timeout_us: int) -> list[tuple[int, str, int]]:
+def art_split_events(
+    seed: int,
+    seconds: float,
+    timeout_us: int,
+    *,
+    speed_period_us: int = 20_000,
+    joint_period_us: int = 50_000,
+    speed_limits: tuple[float, float] = (-500.0, 2500.0),
+    joint_zero_raw: int = 0,
+    muted: str = JOINT,
+) -> list[tuple[int, str, int]]:
     """Speed every 20 ms and the joint angle every 50 ms (each ±1.5 ms of jitter), as
     two ECUs send them, in time order: (t_us, SPEED or JOINT, raw).  One gap where both
-    fall silent, and a stretch where only the joint message does (its held value grows
-    older than the timeout)."""
+    fall silent, and a stretch where only one message does (``muted``, the joint's by
+    default: its held value grows older than the timeout).  The joint's raw is
+    ``joint_zero_raw`` + a signed 0.1 mrad value within ±7000 (the zero of an offset
+    signal, J1939's)."""
     rng = random.Random(seed)
     end = T0_US + round(seconds * 1e6)
     gap = (T0_US + (end - T0_US) // 3, T0_US + (end - T0_US) // 3 + timeout_us + 80_000)
@@ -213,20 +225,20 @@ def art_split_events(seed: int, seconds: float, timeout_us: int) -> list[tuple[i
     out: list[tuple[int, str, int]] = []
     v = 0.0
     for k in itertools.count():
-        t = T0_US + k * 20_000 + rng.randrange(-1500, 1500)
+        t = T0_US + k * speed_period_us + rng.randrange(-1500, 1500)
         if t > end:
             break
-        v = max(-500.0, min(2500.0, v + rng.uniform(-40, 60)))
-        if not gap[0] <= t < gap[1]:
+        v = max(speed_limits[0], min(speed_limits[1], v + rng.uniform(-40, 60)))
+        if not (gap[0] <= t < gap[1] or (muted == SPEED and mute[0] <= t < mute[1])):
             out.append((t, SPEED, round(v)))
     j = 0.0
     for k in itertools.count():
-        t = T0_US + 7_000 + k * 50_000 + rng.randrange(-1500, 1500)
+        t = T0_US + 7_000 + k * joint_period_us + rng.randrange(-1500, 1500)
         if t > end:
             break
         j = max(-7000.0, min(7000.0, j + rng.uniform(-300, 300)))
-        if not (gap[0] <= t < gap[1] or mute[0] <= t < mute[1]):
-            out.append((t, JOINT, round(j)))
+        if not (gap[0] <= t < gap[1] or (muted == JOINT and mute[0] <= t < mute[1])):
+            out.append((t, JOINT, joint_zero_raw + round(j)))
     out.sort(key=lambda e: e[0])
     return out
 
@@ -239,13 +251,15 @@ def reference_articulated_split(
     joint_scale: float,
     timeout_us: int,
     joint_rate_correction: bool,
+    joint_offset: float = 0.0,
 ) -> dict[str, float]:
     """The two-message rule (docs/protocol.md) on time-ordered events, in 40-digit
     arithmetic: each event integrates the interval since the previous one with the
     values held before it (unless either is older than the timeout), then holds its
     own value; the first event holding both is the baseline.  The arc is the ICC
     rotation of seed Appendix 1, with Δθ from the held φ (plus b·Δφ with the
-    correction)."""
+    correction).  φ is the float the decoder makes, raw × ``joint_scale`` +
+    ``joint_offset``."""
     with mpmath.workdps(40):
         A, B = mpmath.mpf(a), mpmath.mpf(b)
         x = y = th = dist = mpmath.mpf(0)
@@ -265,8 +279,12 @@ def reference_articulated_split(
                         * mpmath.mpf(speed_scale)
                         * mpmath.mpf("1e-6")
                     )
-                    phi = mpmath.mpf(float(j_raw * joint_scale))
-                    phi1 = mpmath.mpf(float(raw * joint_scale)) if which == JOINT else phi
+                    phi = mpmath.mpf(float(j_raw * joint_scale + joint_offset))
+                    phi1 = (
+                        mpmath.mpf(float(raw * joint_scale + joint_offset))
+                        if which == JOINT
+                        else phi
+                    )
                     w = ds * mpmath.sin(phi)  # [1], [4]: ω·δt = v·δt/r_f
                     if joint_rate_correction:
                         w += B * (phi1 - phi)
@@ -307,6 +325,139 @@ def art_split_log_lines(events: list[tuple[int, str, int]], seed: int = 3) -> It
             yield Line(t, 0x110, machine_speed(raw))
         else:
             yield Line(t, 0x118, machine_joint(raw))
+
+
+# The shipped wheel loader (config/wheel-loader-j1939.yaml; docs/protocol.md, "SAE
+# J1939"), its IDs written out here rather than computed by candrive's J1939 helpers.
+WL_CCVS1 = 0x18FEF103  # CCVS1: PGN 65265 (0xFEF1), priority 6, from the transmission (SA 0x03)
+WL_ARTICULATION = 0x0CFF108C  # PGN 0xFF10, priority 3, from the angle sensor (SA 0x8C)
+WL_CMD = 0x0CEF2780  # MACHINE_CMD: PGN 0xEF00 (PDU1) to the MCU (DA 0x27) from candrive (SA 0x80)
+WL_GOAL = 0x18FF3081  # GOAL_POSE: PGN 0xFF30 from the host (SA 0x81)
+WL_CONTROL = 0x18FF3181  # DRIVE_CONTROL: PGN 0xFF31 from the host
+WL_POSE = 0x18FF2080  # POSE: PGN 0xFF20 from candrive
+WL_VELOCITY = 0x18FF2280
+WL_SPEED_SCALE = 0.00390625 / 3.6  # m/s per raw: 1/256 km/h, the config's scale 3.6
+WL_JOINT_SCALE, WL_JOINT_OFFSET = 0.0001, -3.2  # rad = raw × scale + offset
+WL_JOINT_ZERO = 32000  # the raw of φ = 0
+
+
+def j1939_id(ident: int, *, priority: int | None = None, sa: int | None = None) -> int:
+    """``ident`` with another priority (bits 26–28) or source address (bits 0–7)."""
+    if priority is not None:
+        ident = (ident & ~(7 << 26)) | (priority << 26)
+    if sa is not None:
+        ident = (ident & ~0xFF) | sa
+    return ident
+
+
+def ccvs1(speed_raw: int) -> bytes:
+    """CCVS1 with the wheel-based speed (SPN 84) in bytes 1–2, the other SPNs 0xFF."""
+    return b"\xff" + speed_raw.to_bytes(2, "little") + b"\xff" * 5
+
+
+def articulation(joint_raw: int) -> bytes:
+    return joint_raw.to_bytes(2, "little") + b"\xff" * 6
+
+
+def wheel_loader_lines(
+    events: list[tuple[int, str, int]], seed: int
+) -> tuple[list[Line], dict[str, int]]:
+    """The two ECUs' frames for ``events`` (every one accepted: the reference's input),
+    CCVS1 and ARTICULATION at their own and at other priorities, and among them traffic
+    that must change nothing, with the class each gets (docs/protocol.md, "Frame
+    classes" and "SAE J1939"):
+
+    - CCVS1's and ARTICULATION's PGNs from other SAs, the host's PGNs from another SA
+      or with another PDU-specific byte, MACHINE_CMD's PDU1 PGN from another SA (to
+      the MCU and to another DA), 11-bit frames with the low 11 bits of our IDs and a
+      29-bit frame with a classic input's value: ``unknown_id`` (no J1939 ID here fits
+      in 11 bits, so nothing can be ``extended_collision``);
+    - reserved, error and not-available raw values (0xFB00–0xFFFF) on either signal,
+      and DRIVE_CONTROL 0xFF: ``out_of_range``;
+    - a frame not later than its own message's last one, and one later than that but
+      earlier than the other message's last one: ``non_monotonic``;
+    - a short and an empty ARTICULATION: ``wrong_dlc``, ``empty``;
+    - our POSE, VELOCITY and MACHINE_CMD (to any DA) from the bus: ``own_output``;
+    - goals and DRIVE_CONTROL NONE from the host at other priorities: ``command_input``.
+    """
+    rng = random.Random(seed)
+    want = dict.fromkeys(
+        (
+            "feedback",
+            "unknown_id",
+            "out_of_range",
+            "non_monotonic",
+            "wrong_dlc",
+            "empty",
+            "own_output",
+            "command_input",
+        ),
+        0,
+    )
+    out: list[Line] = []
+
+    def add(cls: str, t: int, ident: int, data: bytes, extended: bool = True) -> None:
+        out.append(Line(t, ident, data, extended))
+        want[cls] += 1
+
+    def frame(which: str, raw: int) -> tuple[int, bytes]:
+        if which == SPEED:
+            return WL_CCVS1, ccvs1(raw)
+        return WL_ARTICULATION, articulation(raw)
+
+    def valid(which: str) -> int:  # a raw value candrive would use (|φ| < π/2)
+        return (
+            rng.randrange(0xFB00) if which == SPEED else WL_JOINT_ZERO + rng.randrange(-9000, 9000)
+        )
+
+    last: dict[str, int] = {}  # message → timestamp of its last accepted frame
+    for t, which, raw in events:
+        ident, data = frame(which, raw)
+        p = rng.choice([6, 6, 6, 6, 3, 7, 0]) if which == SPEED else rng.choice([3, 3, 3, 3, 6, 2])
+        add("feedback", t, j1939_id(ident, priority=p), data)
+        last[which] = t
+        other = JOINT if which == SPEED else SPEED
+        r = rng.randrange(40)
+        if r == 0:  # the same message again at the same time: not later than its last
+            add("non_monotonic", t, *frame(which, valid(which)))
+        elif r == 1 and other in last and last[other] < t - 1:
+            # later than the other message's last frame, earlier than this one
+            add("non_monotonic", t - 1, *frame(other, valid(other)))
+        elif r == 2:
+            add("out_of_range", t + 1, WL_CCVS1, ccvs1(rng.randrange(0xFB00, 0x10000)))
+        elif r == 3:
+            na = rng.choice([0xFB00, 0xFE00, 0xFFFF, rng.randrange(0xFB00, 0x10000)])
+            add("out_of_range", t + 1, j1939_id(WL_ARTICULATION, priority=6), articulation(na))
+        elif r == 4:  # CCVS1 from the engine (SA 0x00), as many machines also send it
+            add("unknown_id", t + 2, j1939_id(WL_CCVS1, sa=0x00), ccvs1(rng.randrange(6000)))
+        elif r == 5:
+            add("unknown_id", t + 2, j1939_id(WL_ARTICULATION, sa=0x8D), articulation(40000))
+        elif r == 6:
+            add("command_input", t + 3, j1939_id(WL_GOAL, priority=rng.choice([3, 7])), bytes(8))
+        elif r == 7:
+            add("command_input", t + 3, j1939_id(WL_CONTROL, priority=2), bytes([0]))  # NONE
+        elif r == 8:
+            add("out_of_range", t + 3, WL_CONTROL, bytes([0xFF]))
+        elif r == 9:
+            add("unknown_id", t + 3, j1939_id(WL_GOAL, sa=0x82), bytes(8))
+            add("unknown_id", t + 3, WL_GOAL ^ 0x500, bytes(8))  # PGN 0xFF35
+        elif r == 10:  # MACHINE_CMD's PGN from the host, to the MCU and to another DA
+            add("unknown_id", t + 4, j1939_id(WL_CMD, sa=0x81), bytes(8))
+            add("unknown_id", t + 4, (WL_CMD & ~0xFF00) | 0x5500 | 0x81, bytes(8))
+        elif r == 11:  # our own messages from the bus, whatever priority and DA
+            add("own_output", t + 4, j1939_id(WL_POSE, priority=3), bytes(8))
+            add("own_output", t + 4, (WL_CMD & ~0xFF00) | 0x3000, bytes(8))
+            add("own_output", t + 4, WL_VELOCITY, bytes(4))
+        elif r == 12:  # standard frames on the low 11 bits of our 29-bit IDs
+            low = rng.choice([WL_CCVS1, WL_ARTICULATION, WL_GOAL, WL_CMD, WL_POSE]) & 0x7FF
+            add("unknown_id", t + 5, low, articulation(32000), extended=False)
+        elif r == 13:  # a 29-bit frame with GOAL_POSE's classic ID (dbc/articulated.dbc)
+            add("unknown_id", t + 5, 0x300, bytes(8))
+        elif r == 14:
+            add("wrong_dlc", t + 6, WL_ARTICULATION, articulation(WL_JOINT_ZERO)[:2])
+        elif r == 15:
+            add("empty", t + 6, WL_ARTICULATION, b"")
+    return out, want
 
 
 def other_traffic(rng: random.Random, t_us: int) -> Line:

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from candrive import replay as replay_mod
 from candrive.bus import input_filters, passes_filters
 from candrive.cli import main
 from candrive.codec import j1939
@@ -26,9 +27,24 @@ from candrive.config import J1939Config
 from candrive.configfile import load_config
 from candrive.frames import FrameClass
 from tests.conftest import ROOT
-from tests.logsynth import Line, art_motion, reference_articulated, write_log
+from tests.logsynth import (
+    JOINT,
+    SPEED,
+    WL_JOINT_OFFSET,
+    WL_JOINT_SCALE,
+    WL_JOINT_ZERO,
+    WL_SPEED_SCALE,
+    Line,
+    art_motion,
+    art_split_events,
+    reference_articulated,
+    reference_articulated_split,
+    wheel_loader_lines,
+    write_log,
+)
 
 CFG = ROOT / "tests" / "data" / "j1939-articulated.yaml"
+WHEEL_LOADER = ROOT / "config" / "wheel-loader-j1939.yaml"  # shipped: two ECUs, two messages
 STATE = 0x0CFF1027  # MACHINE_STATE: PGN 0xFF10 (PDU2) from SA 0x27, priority 3
 CMD = 0x0CEF2780  # MACHINE_CMD: PGN 0xEF00 (PDU1) to DA 0x27 from SA 0x80
 GOAL = 0x18EF8081  # GOAL_POSE: PGN 0xEF00 to DA 0x80 (candrive) from SA 0x81
@@ -298,8 +314,10 @@ def j1939_log(seed: int, nframes: int = 600) -> tuple[list[Line], list[tuple[int
     return lines, samples, expect
 
 
-def replay_json(capsys: pytest.CaptureFixture[str], log: Path, *extra: str) -> dict:
-    assert main(["replay", "--config", str(CFG), str(log), "--json", *extra]) == 0
+def replay_json(
+    capsys: pytest.CaptureFixture[str], log: Path, *extra: str, cfg: Path = CFG
+) -> dict:
+    assert main(["replay", "--config", str(cfg), str(log), "--json", *extra]) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
@@ -357,3 +375,63 @@ def test_replay_paths_agree_on_j1939_logs(tmp_path_factory, seed: int) -> None: 
     fast, ref = outs
     assert fast["frames"] == ref["frames"] and fast["updates"] == ref["updates"]
     assert fast["final_pose"] == pytest.approx(ref["final_pose"], abs=1e-9)
+
+
+# ------------------------------------------------------------------ the shipped wheel loader
+@pytest.mark.parametrize(("seed", "muted"), [(1, JOINT), (2, SPEED)])
+def test_wheel_loader_replay_matches_the_mpmath_reference(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    seed: int,
+    muted: str,
+) -> None:
+    """config/wheel-loader-j1939.yaml on a generated log: CCVS1 every 100 ms and the
+    articulation angle every 20 ms (jitter ±1.5 ms) through a drive with turns, a gap and
+    one ECU silent for a while, mixed with other SAs, other priorities, not-available
+    values, late frames and host and own traffic.  Both paths count every class exactly
+    and end within 1 µm of the two-message rule computed with mpmath."""
+    cfg = load_config(WHEEL_LOADER)
+    codec = load_codec(cfg)
+    # no ID of ours fits in 11 bits: an 11-bit frame can never be extended_collision here
+    assert all(fid > 0x7FF for fid in codec.input_ids | codec.output_ids)
+    assert all(ext for _, ext in codec.feedback_keys)
+    timeout_us = codec.roles.feedback_timeout_us
+    assert timeout_us == 500_000  # 5 × CCVS1's 100 ms, the slower message
+    events = art_split_events(
+        seed,
+        120.0,
+        timeout_us,
+        speed_period_us=100_000,
+        joint_period_us=20_000,
+        speed_limits=(0.0, 6000.0),  # CCVS1 has no direction: up to 6.5 m/s forward
+        joint_zero_raw=WL_JOINT_ZERO,
+        muted=muted,
+    )
+    lines, want = wheel_loader_lines(events, seed)
+    log = tmp_path / "wheel-loader.log"
+    write_log(log, lines)
+    r = cfg.robot
+    ref = reference_articulated_split(
+        events,
+        r.front_length_m,
+        r.rear_length_m,
+        WL_SPEED_SCALE * r.speed_scale,
+        WL_JOINT_SCALE,
+        timeout_us,
+        r.joint_rate_correction,
+        WL_JOINT_OFFSET,
+    )
+    assert ref["distance_m"] > 200 and ref["gaps"] > 5  # a real drive, the silence seen
+    assert all(want.values())  # every kind of traffic the generator makes is in the log
+    monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 1 << 14)  # many chunk boundaries
+    for extra in ((), ("--no-fast",)):
+        out = replay_json(capsys, log, *extra, cfg=WHEEL_LOADER)
+        assert out["fast_path"] is (not extra) and out["fallback_frames"] == 0
+        assert {k: v for k, v in out["frames"].items() if v} == want
+        assert want["feedback"] == len(events)
+        assert out["updates"] == ref["updates"] and out["gaps"] == ref["gaps"]
+        p = out["final_pose"]
+        assert math.hypot(p["x"] - ref["x"], p["y"] - ref["y"]) <= 1e-6
+        assert abs(math.remainder(p["theta"] - ref["theta"], 2 * math.pi)) <= 1e-9
+        assert math.isclose(out["distance_m"], ref["distance_m"], rel_tol=1e-9)
