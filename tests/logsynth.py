@@ -334,6 +334,7 @@ WL_ARTICULATION = 0x0CFF108C  # PGN 0xFF10, priority 3, from the angle sensor (S
 WL_CMD = 0x0CEF2780  # MACHINE_CMD: PGN 0xEF00 (PDU1) to the MCU (DA 0x27) from candrive (SA 0x80)
 WL_GOAL = 0x18FF3081  # GOAL_POSE: PGN 0xFF30 from the host (SA 0x81)
 WL_CONTROL = 0x18FF3181  # DRIVE_CONTROL: PGN 0xFF31 from the host
+WL_SET_POSE = 0x18FF3281  # SET_POSE: PGN 0xFF32 from the host
 WL_POSE = 0x18FF2080  # POSE: PGN 0xFF20 from candrive
 WL_VELOCITY = 0x18FF2280
 WL_SPEED_SCALE = 0.00390625 / 3.6  # m/s per raw: 1/256 km/h, the config's scale 3.6

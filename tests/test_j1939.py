@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from candrive import replay as replay_mod
@@ -30,18 +30,29 @@ from tests.conftest import ROOT
 from tests.logsynth import (
     JOINT,
     SPEED,
+    T0_US,
+    WL_ARTICULATION,
+    WL_CCVS1,
+    WL_CMD,
+    WL_CONTROL,
+    WL_GOAL,
     WL_JOINT_OFFSET,
     WL_JOINT_SCALE,
     WL_JOINT_ZERO,
+    WL_SET_POSE,
     WL_SPEED_SCALE,
     Line,
     art_motion,
     art_split_events,
+    articulation,
+    ccvs1,
+    j1939_id,
     reference_articulated,
     reference_articulated_split,
     wheel_loader_lines,
     write_log,
 )
+from tests.replay_rig import assert_paths_agree
 
 CFG = ROOT / "tests" / "data" / "j1939-articulated.yaml"
 WHEEL_LOADER = ROOT / "config" / "wheel-loader-j1939.yaml"  # shipped: two ECUs, two messages
@@ -435,3 +446,83 @@ def test_wheel_loader_replay_matches_the_mpmath_reference(
         assert math.hypot(p["x"] - ref["x"], p["y"] - ref["y"]) <= 1e-6
         assert abs(math.remainder(p["theta"] - ref["theta"], 2 * math.pi)) <= 1e-9
         assert math.isclose(out["distance_m"], ref["distance_m"], rel_tol=1e-9)
+
+
+@st.composite
+def wheel_loader_log(draw: st.DrawFn) -> list[Line]:
+    """The wheel loader's traffic as a log can hold it: the two ECUs in any interleaving,
+    at any priority, equal timestamps, frames late in their own message or only against
+    the other's, gaps, not-available, error and |φ| ≥ π/2 values, the same PGNs from
+    other SAs, short and empty frames, FD and remote frames on a classic bus, 11-bit
+    frames on the low bits of our IDs, host inputs (SET_POSE applied) and our own."""
+    t = T0_US
+    out: list[Line] = []
+    speed = st.one_of(st.integers(0, 6000), st.integers(0xFB00, 0xFFFF), st.integers(0, 0xFFFF))
+    joint = st.one_of(
+        st.integers(WL_JOINT_ZERO - 9000, WL_JOINT_ZERO + 9000),
+        st.integers(WL_JOINT_ZERO - 17000, WL_JOINT_ZERO + 17000),  # |φ| up to 1.7 rad
+        st.integers(0xFB00, 0xFFFF),
+    )
+    for _ in range(draw(st.integers(1, 150))):
+        t += draw(st.sampled_from([0, 1, 2_000, *[20_000] * 4, 100_000, 100_000, 600_000]))
+        tt = t - draw(st.sampled_from([0] * 10 + [1, 15_000, 120_000]))
+        r = draw(st.integers(0, 23))
+        if r < 8:
+            ident = j1939_id(
+                WL_CCVS1,
+                priority=draw(st.sampled_from([6, 6, 3, 7, 0])),
+                sa=draw(st.sampled_from([0x03, 0x03, 0x03, 0x00])),
+            )
+            out.append(Line(tt, ident, ccvs1(draw(speed)), True))
+        elif r < 16:
+            ident = j1939_id(
+                WL_ARTICULATION,
+                priority=draw(st.sampled_from([3, 3, 6, 2])),
+                sa=draw(st.sampled_from([0x8C, 0x8C, 0x8C, 0x8D])),
+            )
+            out.append(Line(tt, ident, articulation(draw(joint)), True))
+        elif r == 16:  # short or empty feedback
+            ident = draw(st.sampled_from([WL_CCVS1, WL_ARTICULATION]))
+            out.append(Line(tt, ident, ccvs1(100)[: draw(st.sampled_from([0, 2, 7]))], True))
+        elif r == 17:  # a SET_POSE (applied: both paths must), at any priority
+            x, y = draw(st.integers(-5000, 5000)), draw(st.integers(-5000, 5000))
+            th = draw(st.integers(-31416, 31416))
+            data = (
+                x.to_bytes(3, "little", signed=True)
+                + y.to_bytes(3, "little", signed=True)
+                + th.to_bytes(2, "little", signed=True)
+            )
+            out.append(
+                Line(tt, j1939_id(WL_SET_POSE, priority=draw(st.integers(0, 7))), data, True)
+            )
+        elif r == 18:
+            ident = draw(st.sampled_from([WL_GOAL, WL_CONTROL, j1939_id(WL_GOAL, sa=0x82)]))
+            data = draw(st.sampled_from([bytes(8), bytes([4]), bytes([0xFF]), bytes([2]) * 8]))
+            out.append(Line(tt, j1939_id(ident, priority=draw(st.integers(0, 7))), data, True))
+        elif r == 19:  # our own messages, and MACHINE_CMD's PGN from another SA
+            ident = draw(st.sampled_from([WL_CMD, (WL_CMD & ~0xFF00) | 0x3000, WL_CMD ^ 0x01]))
+            out.append(Line(tt, ident, bytes(8), True))
+        elif r == 20:  # 11-bit frames on our IDs' low bits, 29-bit frames on small values
+            low = draw(st.sampled_from([WL_CCVS1, WL_ARTICULATION, WL_GOAL, WL_SET_POSE])) & 0x7FF
+            out.append(Line(tt, low, articulation(WL_JOINT_ZERO), draw(st.booleans())))
+        elif r == 21:  # FD frames: a classic bus, whatever the ID
+            ident = draw(st.sampled_from([WL_CCVS1, WL_ARTICULATION, WL_SET_POSE, 0x18FEF100]))
+            out.append(Line(tt, ident, articulation(WL_JOINT_ZERO) * 2, True, fd=True))
+        elif r == 22:
+            out.append(Line(tt, WL_ARTICULATION, b"", True, remote=True))
+        else:
+            out.append(Line(tt, 0x18FEF100, ccvs1(draw(speed)), True))  # CCVS1 from the engine
+    return out
+
+
+@settings(max_examples=60)
+@given(wheel_loader_log(), st.sampled_from([1 << 9, 1 << 12, 1 << 20]))
+def test_wheel_loader_replay_paths_agree(
+    tmp_path_factory: pytest.TempPathFactory, lines: list[Line], chunk: int
+) -> None:
+    """On mixed wheel-loader logs the fast and the reference path agree class for class
+    and pose for pose (tests/replay_rig.py)."""
+    log = tmp_path_factory.mktemp("wl") / "mixed.log"
+    write_log(log, lines)
+    fast, _ = assert_paths_agree(load_config(WHEEL_LOADER), log, chunk)
+    assert sum(fast.frames.values()) == len(lines)  # every frame in exactly one class

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import itertools
 import json
 import math
@@ -43,6 +42,7 @@ from tests.logsynth import (
     wrapping_start,
     write_log,
 )
+from tests.replay_rig import assert_paths_agree
 
 DIFF_CFG = ROOT / "config" / "diffdrive.yaml"
 ART_CFG = ROOT / "config" / "articulated.yaml"
@@ -317,34 +317,7 @@ def test_fast_equals_reference_two_message_articulated(
     tmp = tmp_path_factory.mktemp("split")
     log = tmp / "mixed.log"
     write_log(log, lines)
-    cfg = load_config(SPLIT_CFG)
-    out = {}
-    for fast in (True, False):
-        sink = replay_mod.RowSink(io.StringIO())
-        old = replay_mod.CHUNK_BYTES
-        replay_mod.CHUNK_BYTES = chunk
-        try:
-            r = replay_mod.Replayer(
-                cfg, replay_mod.load_codec(cfg), ReplayOptions(fast=fast), sink
-            ).run([log])
-        finally:
-            replay_mod.CHUNK_BYTES = old
-        out[fast] = (r, sink)
-    (fr, fs), (rr, rs) = out[True], out[False]
-    assert fr.fast_path and not rr.fast_path and fr.fallback_frames == 0
-    assert fr.frames == rr.frames and fr.updates == rr.updates and fr.gaps == rr.gaps
-    assert fr.final_pose.x == pytest.approx(rr.final_pose.x, abs=1e-9)
-    assert fr.final_pose.y == pytest.approx(rr.final_pose.y, abs=1e-9)
-    assert abs(math.remainder(fr.final_pose.theta - rr.final_pose.theta, 2 * math.pi)) <= 1e-9
-    assert fr.first_t_us == rr.first_t_us and fr.last_t_us == rr.last_t_us
-    assert math.isclose(fr.distance_m, rr.distance_m, rel_tol=1e-12, abs_tol=1e-12)
-    rows = [
-        [[float(v) for v in ln.split(",")] for ln in sink.csv.getvalue().splitlines()[1:]]
-        for sink in (fs, rs)
-    ]
-    assert len(rows[0]) == len(rows[1]) == fr.updates
-    for a, b in zip(*rows, strict=True):
-        assert a[0] == b[0] and abs(a[1] - b[1]) <= 1e-9 and abs(a[2] - b[2]) <= 1e-9
+    assert_paths_agree(load_config(SPLIT_CFG), log, chunk)
 
 
 def test_multiple_logs_carry_the_pose_with_a_new_baseline(
