@@ -25,6 +25,7 @@ from candrive.codec.peer import Peer
 from candrive.codec.roles import load_codec
 from candrive.config import J1939Config
 from candrive.configfile import load_config
+from candrive.errors import ConfigError
 from candrive.frames import FrameClass
 from tests.conftest import ROOT
 from tests.logsynth import (
@@ -526,3 +527,34 @@ def test_wheel_loader_replay_paths_agree(
     write_log(log, lines)
     fast, _ = assert_paths_agree(load_config(WHEEL_LOADER), log, chunk)
     assert sum(fast.frames.values()) == len(lines)  # every frame in exactly one class
+
+
+def test_messages_a_receiver_cannot_tell_apart_are_refused(tmp_path: Path) -> None:
+    """Two J1939 messages of one PGN and source address that differ only in priority or
+    destination match the same frames: a feedback frame would be decoded as a goal.
+    Such a config is refused at start-up, naming both messages."""
+    data = ROOT / "tests" / "data"
+    # MACHINE_STATE as proprietary A to all (0x0CEFFF27), GOAL_POSE as proprietary A to
+    # candrive (0x18EF8027), both from SA 0x27: the same PGN 0xEF00 and SA
+    machine = (data / "j1939-machine.dbc").read_text().replace("2365526055", "2364538663")
+    host = (data / "j1939-host.dbc").read_text().replace("2565832833", "2565832743")
+    (tmp_path / "machine.dbc").write_text(machine)
+    (tmp_path / "host.dbc").write_text(host)
+    text = (data / "j1939-articulated.yaml").read_text()
+    text = text.replace("j1939-machine.dbc", "machine.dbc").replace("j1939-host.dbc", "host.dbc")
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_codec(load_config(cfg))
+    msg = str(e.value)
+    assert "GOAL_POSE" in msg and "MACHINE_STATE" in msg and "can.signals." in msg
+    assert main(["check", "--config", str(cfg)]) == 78
+
+
+def test_another_node_on_our_j1939_output_is_named(codec) -> None:  # type: ignore[no-untyped-def]
+    """The own_output warning names our message at any priority or destination."""
+    assert codec.output_name(0x0CEF2780, True) == "MACHINE_CMD"
+    assert codec.output_name(prio(0x0CEF2780, 6), True) == "MACHINE_CMD"
+    assert codec.output_name(0x0CEF3080, True) == "MACHINE_CMD"  # to another DA
+    assert codec.output_name(0x0CEF2781, True) == "?"  # another SA: not ours
+    assert codec.output_name(0x180, False) == "?"

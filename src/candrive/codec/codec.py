@@ -89,6 +89,13 @@ class Codec:
             j1939,
             self.j1939_address,
         )
+        self._check_keys()
+        self._output_by_key: dict[int, str] = {}
+        for r in tx:
+            k = self.ids.key_of(r.message.frame_id, r.message.is_extended_frame)
+            self._output_by_key[k] = r.message.name
+            if r.message.is_j1939:  # ours to whomever it is addressed
+                self._output_by_key[k | j1939_ids.FOREIGN_DA] = r.message.name
         self._by_key = {self.ids.key_of(*k): v for k, v in self._handlers.items()}
         # table key → DBC frame ID of the feedback messages (the kinds' batch decoders)
         self._feedback_fid = {self.ids.key_of(*k): k[0] for k in self.feedback_keys}
@@ -114,6 +121,28 @@ class Codec:
         self._entries = self.ids.entries
         self._not_ours = self.ids.not_ours
         self._brs = cfg.can.fd_brs
+
+    def _check_keys(self) -> None:
+        """Two of our messages that received frames cannot tell apart (J1939 messages of
+        one PGN and SA that differ only in priority or destination) are a config error:
+        a frame of one would be decoded as the other."""
+        owner: dict[int, Role] = {}
+        for r in self.roles.roles.values():
+            m = r.message
+            first = owner.setdefault(self.ids.key_of(m.frame_id, m.is_extended_frame), r)
+            if first.message.name != m.name:
+                raise _role_error(
+                    self.roles,
+                    r.name,
+                    f"{m.name} (0x{m.frame_id:X}) and {first.message.name} "
+                    f"(0x{first.message.frame_id:X}) are one J1939 message to a receiver: the "
+                    "same PGN and source address, differing only in priority or destination",
+                )
+
+    def output_name(self, ident: int, extended: bool) -> str:
+        """The name of the output of ours a received frame is (by the one matching rule:
+        a J1939 output at any priority or destination), else ``"?"``."""
+        return self._output_by_key.get(self.ids.match(ident, extended), "?")
 
     def _send_id(self, m: MessageDef) -> int:
         """The ID one of our messages goes out with: the DBC's, with our source address
