@@ -364,6 +364,8 @@ def test_split_feedback_needs_both_messages_before_goals() -> None:
     core = DriveCore(SPLIT, load_codec(SPLIT))
     split_frames(core, 1.0, 1.5, speed=True, joint=False)
     assert not core.has_feedback and core.warnings(1.5) & Warn.NO_FEEDBACK_YET
+    # 0.5 s of speed alone, twice the timeout: no feedback yet (not stale, not fresh)
+    assert core.faults == Fault.NONE and core.snapshot(1.5).last_feedback_rx_s is None
     core.receive(
         [
             (RawFrame(f.arbitration_id, f.data), 1_500_000, 1.5)

@@ -184,16 +184,15 @@ class DriveCore:
         return self._has_feedback
 
     def _oldest_feedback(self) -> tuple[float, str] | None:
-        """The least recently heard feedback message's last accepted frame (a message
-        never heard counts from the first feedback of any), and its name."""
-        first = self._last_fb_rx
-        if first is None:
+        """The least recently heard feedback message's last accepted frame and its name;
+        None until every feedback message has been heard (NO_FEEDBACK_YET: goals are
+        refused, nothing can go stale yet)."""
+        if self._last_fb_rx is None or not self._has_feedback:
             return None
         if not self._split:
-            return first, self._fb_names[0]
+            return self._last_fb_rx, self._fb_names[0]
         return min(
-            (first if t is None else t, name)
-            for t, name in zip(self._fb_rx, self._fb_names, strict=True)
+            (t, name) for t, name in zip(self._fb_rx, self._fb_names, strict=True) if t is not None
         )
 
     def _heard(self, rx_s: float) -> None:
@@ -393,7 +392,7 @@ class DriveCore:
                 logging.WARNING,
                 "another node sends %s (0x%X), one of our messages: is a second candrive "
                 "on this bus?",
-                self.codec.output_names.get(frame.arbitration_id, "?"),
+                self.codec.output_name(frame.arbitration_id, frame.is_extended_id),
                 frame.arbitration_id,
             )
         elif cls is FrameClass.COMMAND_INPUT:
