@@ -214,8 +214,9 @@ def art_split_events(
 ) -> list[tuple[int, str, int]]:
     """Speed every 20 ms and the joint angle every 50 ms (each ±1.5 ms of jitter), as
     two ECUs send them, in time order: (t_us, SPEED or JOINT, raw).  One gap where both
-    fall silent, and a stretch where only one message does (``muted``, the joint's by
-    default: its held value grows older than the timeout).  The joint's raw is
+    fall silent (for the timeout + 80 ms), and a stretch of three timeouts where only
+    one message does (``muted``, the joint's by default): the other's events keep
+    coming, so that stretch is integrated with the silent message's held value.  The joint's raw is
     ``joint_zero_raw`` + a signed 0.1 mrad value within ±7000 (the zero of an offset
     signal, J1939's)."""
     rng = random.Random(seed)
@@ -255,23 +256,24 @@ def reference_articulated_split(
 ) -> dict[str, float]:
     """The two-message rule (docs/protocol.md) on time-ordered events, in 40-digit
     arithmetic: each event integrates the interval since the previous one with the
-    values held before it (unless either is older than the timeout), then holds its
-    own value; the first event holding both is the baseline.  The arc is the ICC
+    values held before it (unless that interval is longer than the timeout: a gap,
+    however long ago a held value arrived), then holds its own value; the first event
+    holding both is the baseline.  The arc is the ICC
     rotation of seed Appendix 1, with Δθ from the held φ (plus b·Δφ with the
     correction).  φ is the float the decoder makes, raw × ``joint_scale`` +
     ``joint_offset``."""
     with mpmath.workdps(40):
         A, B = mpmath.mpf(a), mpmath.mpf(b)
         x = y = th = dist = mpmath.mpf(0)
-        held: dict[str, tuple[int, int]] = {}  # signal → (t_us, raw)
+        held: dict[str, int] = {}  # signal → raw
         t_prev: int | None = None
         updates = gaps = 0
         for t, which, raw in events:
             if SPEED in held and JOINT in held:
-                (ts, v_raw), (tj, j_raw) = held[SPEED], held[JOINT]
+                v_raw, j_raw = held[SPEED], held[JOINT]
                 assert t_prev is not None and t >= t_prev
                 updates += 1
-                if t - min(ts, tj) > timeout_us:
+                if t - t_prev > timeout_us:
                     gaps += 1
                 else:
                     ds = (
@@ -301,9 +303,9 @@ def reference_articulated_split(
                             mpmath.sin(w) * (x - icx) + mpmath.cos(w) * (y - icy) + icy,
                         )  # [7]
                         th += w  # [5]
-            elif len(held | {which: (t, raw)}) == 2:
+            elif len(held | {which: raw}) == 2:
                 updates += 1  # the baseline
-            held[which] = (t, raw)
+            held[which] = raw
             t_prev = t
         th_w = th - 2 * mpmath.pi * mpmath.floor((th + mpmath.pi) / (2 * mpmath.pi))
         return {

@@ -401,7 +401,9 @@ def test_wheel_loader_replay_matches_the_mpmath_reference(
     articulation angle every 20 ms (jitter ±1.5 ms) through a drive with turns, a gap and
     one ECU silent for a while, mixed with other SAs, other priorities, not-available
     values, late frames and host and own traffic.  Both paths count every class exactly
-    and end within 1 µm of the two-message rule computed with mpmath."""
+    and end within 1 µm of the two-message rule computed with mpmath.  The silent ECU's
+    held value is integrated while the other's frames keep coming: only the stretch
+    where both are silent is a gap."""
     cfg = load_config(WHEEL_LOADER)
     codec = load_codec(cfg)
     # no ID of ours fits in 11 bits: an 11-bit frame can never be extended_collision here
@@ -433,7 +435,12 @@ def test_wheel_loader_replay_matches_the_mpmath_reference(
         r.joint_rate_correction,
         WL_JOINT_OFFSET,
     )
-    assert ref["distance_m"] > 200 and ref["gaps"] > 5  # a real drive, the silence seen
+    muted_t = [t for t, which, _ in events if which == muted]
+    assert max(b - a for a, b in itertools.pairwise(muted_t)) > 3 * timeout_us  # the silence
+    # one gap (both ECUs silent for the timeout + 80 ms); the baseline is the first
+    # ARTICULATION frame, after one CCVS1 frame, and every event from it on is an update
+    assert ref["gaps"] == 1 and ref["updates"] == len(events) - 1
+    assert ref["distance_m"] > 200  # a real drive
     assert all(want.values())  # every kind of traffic the generator makes is in the log
     monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 1 << 14)  # many chunk boundaries
     for extra in ((), ("--no-fast",)):

@@ -177,20 +177,48 @@ def test_split_time_checks_per_message_and_across() -> None:
 
 
 def test_split_gap_and_a_silent_message() -> None:
-    o = make()  # timeout 0.2 s
-    o.feed_split(0, 1000.0, NAN)
-    o.feed_split(10_000, NAN, 0.0)
-    # the joint message falls silent: every speed interval is short, but the held joint
-    # angle grows older than the timeout and is not trusted from then on
-    for k in range(1, 21):
-        o.feed_split(k * 20_000, 1000.0, NAN)
-    assert o.stats.gaps == 10  # integrated while φ was at most 0.2 s old: up to 210 ms
-    assert math.isclose(o.pose.x, 0.19, rel_tol=1e-12)
-    o.feed_split(401_000, NAN, 0.0)  # back, but the interval held the old φ: a gap
-    o.feed_split(420_000, 1000.0, NAN)  # both fresh again: integrated
-    assert o.stats.gaps == 11 and math.isclose(o.pose.x, 0.209, rel_tol=1e-12)
-    o.feed_split(700_000, 1000.0, NAN)  # an interval of 0.28 s: a gap, not integrated
-    assert o.stats.gaps == 12 and math.isclose(o.pose.x, 0.209, rel_tol=1e-12)
+    """A gap is an interval between consecutive events longer than the timeout, and
+    nothing else: a message that falls silent keeps its held value, integrated while the
+    other message's events keep coming (its silence is the drive core's STALE_FEEDBACK,
+    not an odometry gap).  The per-frame and the batch path agree on it."""
+    k_phi = math.sin(0.3) / (A * math.cos(0.3) + B)  # Δθ per metre on φ = 0.3
+    frames = [(0, 1000.0, NAN), (10_000, NAN, 0.0)]  # 1 m/s, φ = 0: the baseline
+    # the joint message falls silent for 391 ms, about twice the timeout (0.2 s)
+    frames += [(k * 20_000, 1000.0, NAN) for k in range(1, 21)]
+    frames += [(401_000, NAN, 0.3), (420_000, 1000.0, NAN)]  # it is back, with φ = 0.3
+    # now the speed message falls silent: joint events 150 ms apart, at the held 1 m/s
+    frames += [(570_000, NAN, 0.3), (720_000, NAN, 0.3)]
+    frames += [(921_000, 1000.0, NAN)]  # both silent: 201 ms between events, a gap
+    frames += [(1_121_000, NAN, 0.3)]  # exactly the timeout: not a gap
+
+    o = make()
+    for f in frames[:22]:
+        assert o.feed_split(*f) is (Outcome.PENDING if f[0] == 0 else Outcome.UPDATE)
+    assert o.stats.gaps == 0 and o.stats.updates == 21
+    assert math.isclose(o.pose.x, 0.39, rel_tol=1e-12) and o.pose.theta == 0  # 390 ms
+    o.feed_split(*frames[22])  # 1 ms more on the 391 ms old φ = 0
+    assert math.isclose(o.pose.x, 0.391, rel_tol=1e-12) and o.pose.theta == 0
+    o.feed_split(*frames[23])  # 19 ms on the new φ
+    assert math.isclose(o.pose.theta, 0.019 * k_phi, rel_tol=1e-12)
+    o.feed_split(*frames[24])
+    o.feed_split(*frames[25])  # 2 × 150 ms at the speed held since 420 ms
+    assert o.stats.gaps == 0 and math.isclose(o.distance_m, 0.71, rel_tol=1e-12)
+    assert math.isclose(o.pose.theta, 0.319 * k_phi, rel_tol=1e-12)
+    before = o.pose
+    assert o.feed_split(*frames[26]) is Outcome.UPDATE  # the gap: an update, no motion
+    assert o.stats.gaps == 1 and o.pose == before
+    assert math.isclose(o.distance_m, 0.71, rel_tol=1e-12)
+    o.feed_split(*frames[27])  # 200 ms at the held 1 m/s (the speed frame of 921 ms)
+    assert o.stats.gaps == 1 and o.stats.updates == 27
+    assert math.isclose(o.distance_m, 0.91, rel_tol=1e-12)
+    assert math.isclose(o.pose.theta, 0.519 * k_phi, rel_tol=1e-12)
+
+    b = make()
+    t, sp, ph = (np.array(c) for c in zip(*frames, strict=True))
+    res = b.feed_split_batch(t, sp, ph)
+    assert b.stats == o.stats and res.t_us.tolist() == [f[0] for f in frames[1:]]
+    assert abs(angle_diff(b.pose.theta, o.pose.theta)) <= 1e-12
+    assert math.hypot(b.pose.x - o.pose.x, b.pose.y - o.pose.y) <= 1e-12
 
 
 @settings(max_examples=100)

@@ -24,6 +24,7 @@ from candrive.odometry import DiffGeometry, DiffOdometry
 from candrive.replay import IntervalStats, ReplayOptions, iter_rows_csv
 from tests.conftest import ROOT, write_config
 from tests.logsynth import (
+    JOINT,
     T0_US,
     Line,
     art_log_lines,
@@ -267,7 +268,9 @@ def test_split_articulated_log_reproduces_the_two_message_reference(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Speed and joint angle from two ECUs at 20 ms and 50 ms, with a gap and the joint
-    message silent for a while: both paths give the mpmath reference within 1 µm."""
+    message silent for a while: both paths give the mpmath reference within 1 µm.  The
+    silence is no gap: speed events keep coming 20 ms apart, integrated with the held
+    joint angle."""
     events = art_split_events(seed=21, seconds=120.0, timeout_us=250_000)
     log = tmp_path / "split.log"
     write_log(log, art_split_log_lines(events))
@@ -280,7 +283,12 @@ def test_split_articulated_log_reproduces_the_two_message_reference(
         assert j["updates"] == ref["updates"] and j["gaps"] == ref["gaps"]
         assert math.isclose(j["distance_m"], ref["distance_m"], rel_tol=1e-9)
         assert j["frames"]["feedback"] == len(events) and j["frames"]["non_monotonic"] == 0
-    assert ref["gaps"] > 10 and ref["distance_m"] > 100  # the silent joint: many
+    joint_t = [t for t, which, _ in events if which == JOINT]
+    assert max(b - a for a, b in itertools.pairwise(joint_t)) > 3 * 250_000  # the silence
+    # one gap, where both messages are silent for the timeout + 80 ms; every event from
+    # the baseline (the first joint frame, after one speed frame) on is an update
+    assert ref["gaps"] == 1 and ref["updates"] == len(events) - 1 == 8361
+    assert ref["distance_m"] > 100
 
 
 @st.composite

@@ -828,18 +828,17 @@ class ArticulatedOdometry:
         (not in this frame).  The frame is an event: ``non_monotonic`` if it is not later
         than its own message's previous accepted frame, or earlier than the last event
         of either message; otherwise the interval since the last event is integrated
-        with the values held before it (a gap when either held value is older than the
-        timeout), then its value is held.  PENDING until both values are held; the
-        event that completes them is the baseline."""
+        with the values held before it (a gap when that interval is longer than the
+        timeout, however old a held value is), then its value is held.  PENDING until
+        both values are held; the event that completes them is the baseline."""
         has_s = speed_raw == speed_raw
         has_p = phi_rad == phi_rad
         st = self.stats
         hs, hp, t_ev = self._hs, self._hp, self._t_ev
-        ts, tp = self._ts, self._tp
         if (
             (t_ev is not None and t_us < t_ev)
-            or (has_s and hs is not None and t_us <= ts)
-            or (has_p and hp is not None and t_us <= tp)
+            or (has_s and hs is not None and t_us <= self._ts)
+            or (has_p and hp is not None and t_us <= self._tp)
         ):
             st.non_monotonic += 1
             return Outcome.NON_MONOTONIC
@@ -859,10 +858,11 @@ class ArticulatedOdometry:
         pt, praw, pphi = prev
         hs, hp = self._hs, self._hp
         assert hs is not None and hp is not None  # held since the baseline
-        if t_us - min(ts, tp) > self.feedback_timeout_us:
-            st.gaps += 1  # a held value older than the timeout is not trusted
+        dt = t_us - pt  # since the previous event: every event after the baseline updates
+        if dt > self.feedback_timeout_us:
+            st.gaps += 1  # not integrated, as with one message
         else:
-            self._step(t_us - pt, praw, pphi, hp)
+            self._step(dt, praw, pphi, hp)
         self._prev = (t_us, hs, hp)
         self._last_update_t = t_us
         st.updates += 1
@@ -1009,8 +1009,7 @@ class ArticulatedOdometry:
         based = ~np.isnan(s_before) & ~np.isnan(p_before)  # a baseline before the event
         update = ~np.isnan(sp_x[i_s]) & ~np.isnan(p_after)
         dt = t - np.concatenate(([tev0], t[:-1]))
-        age = t - np.minimum(ts_x[b_s], tp_x[b_p])  # of the older held value
-        gap = based & (age > self.feedback_timeout_us)
+        gap = based & (dt > self.feedback_timeout_us)
         integ = based & ~gap
         dt = np.where(integ, dt, 0)
         ds, dth = self._steps_batch(
