@@ -216,9 +216,9 @@ def art_split_events(
     two ECUs send them, in time order: (t_us, SPEED or JOINT, raw).  One gap where both
     fall silent (for the timeout + 80 ms), and a stretch of three timeouts where only
     one message does (``muted``, the joint's by default): the other's events keep
-    coming, so that stretch is integrated with the silent message's held value.  The joint's raw is
-    ``joint_zero_raw`` + a signed 0.1 mrad value within ±7000 (the zero of an offset
-    signal, J1939's)."""
+    coming, so that stretch is integrated with the silent message's held value.  The
+    joint's raw is ``joint_zero_raw`` + a signed 0.1 mrad value within ±7000 (the zero
+    of an offset signal, J1939's)."""
     rng = random.Random(seed)
     end = T0_US + round(seconds * 1e6)
     gap = (T0_US + (end - T0_US) // 3, T0_US + (end - T0_US) // 3 + timeout_us + 80_000)
