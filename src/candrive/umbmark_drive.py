@@ -101,6 +101,8 @@ def bus_run(
     kind = client.codec.kind
     assert kind.umbmark  # a differential robot: its counts are what UMBmark re-integrates
     rec = RunRecord(direction, ok=False)
+    # feedback time (s) of the last update that moved a wheel, and of the last update
+    motion = {"moved": -1.0, "last": -1.0}
 
     def pump(until: float) -> None:
         while clock() < until:
@@ -115,6 +117,10 @@ def bus_run(
                     counts = kind.cumulative_counts(ingest.odometry)
                     assert counts is not None
                     n_l, n_r = counts
+                    t_s = msg.timestamp
+                    if not rec.counts_l or (n_l, n_r) != (rec.counts_l[-1], rec.counts_r[-1]):
+                        motion["moved"] = t_s
+                    motion["last"] = t_s
                     rec.counts_l.append(n_l)
                     rec.counts_r.append(n_r)
             if group == "status":
@@ -162,9 +168,15 @@ def bus_run(
             faults = flag_names(Fault, tel.get("status_faults"))
             rec.why = f"goal {goal} not reached" + (f": fault {faults}" if ok else ": timeout")
             return rec
-    end = clock() + settle_s
-    while clock() < end:
-        pump(end)
+    # the end: the robot standing still (no wheel count has changed over settle_s of
+    # feedback time, during which the daemon's POSE, every 20 ms, has caught up), not a
+    # fixed wait: a heavy robot, or a loaded computer, takes longer to stop
+    def still() -> bool:
+        return motion["last"] - motion["moved"] >= settle_s
+
+    if not wait_status(still, goal_timeout_s):
+        rec.why = f"the robot did not stand still for {settle_s:g} s after the last goal"
+        return rec
     x, y, th = tel.get("pose_x"), tel.get("pose_y"), tel.get("pose_theta")
     if x is None or y is None or th is None or len(rec.counts_l) < 2:
         rec.why = "no POSE or no feedback seen during the run"
