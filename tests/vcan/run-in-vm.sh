@@ -220,6 +220,9 @@ fi
 
 boot() { # boot() TIMEOUT_S: run the guest once with $ctl/cmd; sets qrc
     local limit=$1
+    # no_timer_check: under TCG on a loaded host the kernel's early IO-APIC timer check
+    # can miss its ticks and panic ("IO-APIC + timer doesn't work!"); skip it, as
+    # virtual machines commonly do
     rm -f "$ctl/status" "$ctl/error" "$ctl/started"
     set +e
     timeout --foreground -k 10 "$limit" \
@@ -228,7 +231,7 @@ boot() { # boot() TIMEOUT_S: run the guest once with $ctl/cmd; sets qrc
         -nodefaults -no-user-config -display none -no-reboot \
         -bios /usr/share/qemu/qboot.rom \
         -kernel "$kdir/vmlinux" -initrd "$initramfs" \
-        -append "console=ttyS0 quiet loglevel=1 panic=-1 rdinit=/init candrive.repo=$repo $mode_append" \
+        -append "console=ttyS0 quiet loglevel=1 panic=-1 no_timer_check rdinit=/init candrive.repo=$repo $mode_append" \
         -chardev stdio,id=con,signal=on -serial chardev:con \
         -nic none "${mode_args[@]}" \
         -device isa-debug-exit,iobase=0xf4,iosize=0x04 \
