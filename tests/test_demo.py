@@ -98,10 +98,13 @@ def test_demo_default_tours_fast() -> None:
         [],
         ["--config", str(ROOT / "config" / "articulated.yaml")],
         ["--config", str(split)],
+        # the J1939 wheel loader: speed and joint angle from two ECUs at 100 and 20 ms
+        ["--config", str(ROOT / "config" / "wheel-loader-j1939.yaml")],
     ):
         rc, data, out = demo("--fast", "--json", *extra)
         assert rc == 0, out
         assert 3 <= len(data["goals"]) <= 4
+        assert all(g["reached"] for g in data["goals"]), data
         assert sum(g["elapsed_s"] for g in data["goals"]) < 60  # a short tour
 
 
