@@ -67,25 +67,27 @@ class OutputDecoder:
         kind = codec.kind
         roles = [r for g in GROUPS.values() for r in g]
         roles += list(kind.feedback_roles) + list(kind.command_roles)
-        # by the table key of their message: the ID and IDE flag, or a J1939 message's
-        # PGN and SA (any priority), as the daemon matches them
+        # by the table keys of their message: the ID and IDE flag, or a J1939 message's
+        # PGN and SA (any priority; our PDU1 commands to any destination), as the daemon
+        # matches them
         ids = codec.ids
-        by_key: dict[int, list[str]] = {}
+        by_msg: dict[tuple[int, bool], list[str]] = {}
         for r in roles:
             role = codec.roles.get(r)
             if role is None:
                 continue
             m = role.message
-            by_key.setdefault(ids.key_of(m.frame_id, m.is_extended_frame), []).append(r)
+            by_msg.setdefault((m.frame_id, m.is_extended_frame), []).append(r)
         self._decoders: dict[int, tuple[int, FastDecoder, list[str]]] = {}
-        for key, names in by_key.items():
+        for msg_key, names in by_msg.items():
             msg = codec.roles[names[0]].message
             dec = FastDecoder(msg, [codec.roles[n].signal.name for n in names])
-            self._decoders[key] = (msg.length, dec, names)
+            for key in ids.keys_of(*msg_key):
+                self._decoders[key] = (msg.length, dec, names)
 
         def keys(names: tuple[str, ...]) -> frozenset[int]:
             ms = [codec.roles[r].message for r in names if r in codec.roles]
-            return frozenset(ids.key_of(m.frame_id, m.is_extended_frame) for m in ms)
+            return frozenset(k for m in ms for k in ids.keys_of(m.frame_id, m.is_extended_frame))
 
         self.group_ids = {g: keys(rs) for g, rs in GROUPS.items()}
         self.feedback_ids = keys(kind.feedback_roles)

@@ -135,7 +135,7 @@ class IdTable:
         j1939 = j1939 or {}
         self.address = -1 if address is None else address
         self.has_j1939 = bool(j1939)
-        self._keys: dict[tuple[int, bool], int] = {}
+        self._keys: dict[tuple[int, bool], tuple[int, ...]] = {}
         other_fd = EITHER if fd else CLASSIC
         entries: dict[int, tuple[int, int, int]] = {}
         for fid, ext in outputs:
@@ -172,13 +172,14 @@ class IdTable:
     ) -> list[int]:
         sa = j1939.get((fid, ext))
         if sa is None:
-            self._keys[(fid, ext)] = _key(fid, ext)
-            return [_key(fid, ext)]
-        pg = j1939_ids.pgn(fid)
-        self._keys[(fid, ext)] = j1939_ids.row_key(pg, sa)
-        # our own outputs are ours to whomever they are addressed
-        key = j1939_ids.row_key(pg, sa)
-        return [key, j1939_ids.row_key(pg, sa, foreign_da=True)] if output else [key]
+            keys = [_key(fid, ext)]
+        else:
+            pg = j1939_ids.pgn(fid)
+            keys = [j1939_ids.row_key(pg, sa)]
+            if output:  # our own outputs are ours to whomever they are addressed
+                keys.append(j1939_ids.row_key(pg, sa, foreign_da=True))
+        self._keys[(fid, ext)] = tuple(keys)
+        return keys
 
     @property
     def entries(self) -> dict[int, tuple[int, int, int]]:
@@ -189,6 +190,12 @@ class IdTable:
 
     def key_of(self, frame_id: int, extended: bool) -> int:
         """The table key of one of our messages (by its DBC frame ID)."""
+        return self._keys[(frame_id, extended)][0]
+
+    def keys_of(self, frame_id: int, extended: bool) -> tuple[int, ...]:
+        """Every table key that :meth:`match` can give a frame of one of our messages:
+        :meth:`key_of`'s, and for a J1939 PDU1 output also the key of a frame addressed
+        to another node (ours, whatever its destination)."""
         return self._keys[(frame_id, extended)]
 
     def match_j1939(self, ident: int) -> int:

@@ -1,0 +1,30 @@
+"""The host's side of the protocol (:mod:`candrive.busclient`): decoding what the daemon
+and the drive send, as ``candrive monitor`` and ``candrive goal --wait`` read it."""
+
+from __future__ import annotations
+
+from candrive.busclient import OutputDecoder, Telemetry
+from candrive.codec.roles import load_codec
+from candrive.configfile import load_config
+from tests.conftest import ROOT
+
+
+def test_j1939_pdu1_commands_to_another_node_decode_at_any_priority() -> None:
+    """The wheel loader's MACHINE_CMD is PDU1 to the machine controller (DA 0x27), not
+    to candrive: the host still reads it as the daemon's command, as the classifier counts
+    it ``own_output``; at another priority too (the table matches PGN and SA)."""
+    codec = load_codec(load_config(ROOT / "config" / "wheel-loader-j1939.yaml"))
+    (cmd_id,) = codec.command_ids
+    assert cmd_id == 0x0CEF2780  # priority 3, PGN 0xEF00, DA 0x27, SA 0x80
+    (frame,) = codec.pack(
+        {"speed_cmd": codec.raw_for("speed_cmd", 1.25)[0], "joint_angle_cmd": 0xFFFF}
+    )
+    assert frame.arbitration_id == cmd_id and frame.is_extended_id
+    decoder = OutputDecoder(codec)
+    for ident in (cmd_id, cmd_id | 0x1C000000):  # priority 3 and 7
+        values = decoder.decode(ident, frame.data, True)
+        assert values is not None, hex(ident)
+        assert values["speed_cmd"] == 1.25 and values["joint_angle_cmd"] is None
+        assert Telemetry(decoder).feed(ident, frame.data, 0.0, extended=True) == "command"
+    # the same PGN from another source address is another node's
+    assert decoder.decode(cmd_id & ~0xFF | 0x81, frame.data, True) is None
