@@ -33,6 +33,7 @@ from tests.vcan.tools import (
     Daemon,
     Monitor,
     Sim,
+    Wire,
     assert_pose_equal,
     candrive,
     cansend,
@@ -55,6 +56,16 @@ def wait_feedback(mon: Monitor, n: int = 20) -> None:
     mon.wait("the plant's feedback", lambda: len(mon.of(FEEDBACK_ID)) >= n, START_TIMEOUT_S)
 
 
+def wait_fed(mon: Monitor) -> None:
+    """Until the daemon has taken feedback: NO_FEEDBACK_YET (warning bit 0) has cleared."""
+
+    def fed() -> bool:
+        s = mon.status()
+        return s is not None and not int(s["Warnings"]) & 1
+
+    mon.wait("the daemon's first feedback", fed, START_TIMEOUT_S)
+
+
 def wait_driving(mon: Monitor, since: float, seconds: float) -> None:
     """Until non-zero commands have gone out for ``seconds``."""
 
@@ -65,10 +76,11 @@ def wait_driving(mon: Monitor, since: float, seconds: float) -> None:
     mon.wait("a drive", pred, DRIVE_TIMEOUT_S)
 
 
-def last_pose(frames: list[tuple[float, int, bytes]]) -> dict[str, Any]:
-    poses = [f for f in frames if f[1] == POSE_ID]
+def last_pose(frames: list[tuple[float, int, bytes]], wire: Wire | None = None) -> dict[str, Any]:
+    pose_id = POSE_ID if wire is None else wire.pose_id
+    poses = [f for f in frames if f[1] == pose_id]
     assert poses, "no POSE frame in the log"
-    return decode(poses[-1])
+    return decode(poses[-1], wire)
 
 
 FEEDBACK_CLASSES = ("feedback", "glitch", "non_monotonic")
@@ -472,19 +484,33 @@ def test_frames_the_kernel_drops_are_counted() -> None:
         tx.shutdown()
 
 
-def fd_vcan_config(tmp: Path) -> Path:
-    """config/diffdrive-fd.yaml on socketcan vcan0, as :func:`vcan_config` edits it."""
+def shipped_vcan_config(tmp: Path, name: str) -> Path:
+    """config/NAME.yaml on socketcan vcan0, as :func:`vcan_config` edits it: the state
+    file in ``tmp``, the feedback timeout 1 s; its DBC file(s) where they ship."""
     import yaml
 
-    data = yaml.safe_load((ROOT / "config" / "diffdrive-fd.yaml").read_text())
+    src = ROOT / "config" / f"{name}.yaml"
+    data = yaml.safe_load(src.read_text())
+    dbc = data["can"]["dbc"]
+    where = [str((src.parent / d).resolve()) for d in (dbc if isinstance(dbc, list) else [dbc])]
     data["can"].update(
-        interface="socketcan", channel=VCAN, dbc=str(ROOT / "dbc" / "diffdrive-fd.dbc")
+        interface="socketcan", channel=VCAN, dbc=where if isinstance(dbc, list) else where[0]
     )
     data["state"].update(file=str(tmp / "state.json"), interval_s=0.5)
     data["control"]["feedback_timeout_s"] = 1.0
-    path = tmp / "robot-fd.yaml"
+    path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def fd_vcan_config(tmp: Path) -> Path:
+    """config/diffdrive-fd.yaml on socketcan vcan0."""
+    return shipped_vcan_config(tmp, "diffdrive-fd")
+
+
+def j1939_vcan_config(tmp: Path) -> Path:
+    """config/wheel-loader-j1939.yaml on socketcan vcan0."""
+    return shipped_vcan_config(tmp, "wheel-loader-j1939")
 
 
 def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> None:
@@ -502,12 +528,7 @@ def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> Non
             daemon = Daemon(cfg, tmp_path)
             sim = Sim(cfg, tmp_path)
             try:
-
-                def fed() -> bool:  # NO_FEEDBACK_YET (warning bit 0) has cleared
-                    s = mon.status()
-                    return s is not None and not int(s["Warnings"]) & 1
-
-                mon.wait("the daemon's first FD feedback", fed, START_TIMEOUT_S)
+                wait_fed(mon)
                 t = time.time()
                 goal(0.5, 0.2, 0.0)
                 status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)

@@ -9,6 +9,7 @@ Timeouts are generous: inside the TCG guest Python runs 15-20x slower than here.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import os
@@ -24,11 +25,14 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cantools
 
 from tests.conftest import ROOT, write_config
+
+if TYPE_CHECKING:
+    from candrive.frames import OutFrame
 
 VCAN = "vcan0"
 CAN_UTILS = ("cansend", "candump", "canplayer", "cangen")
@@ -47,10 +51,10 @@ STATE_FAULT = 6
 FAULT_BUS_ERROR = 2
 CLEAR_FAULT = 3
 
-WATCHED = frozenset({FEEDBACK_ID, CMD_ID, POSE_ID, STATUS_ID})
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 DB = cantools.database.load_file(str(ROOT / "dbc" / "diffdrive.dbc"))
 POSE_RESOLUTION = {"X": 0.001, "Y": 0.001, "Theta": 0.0001}
+CLASSIC_CONFIG = ROOT / "config" / "diffdrive.yaml"  # what vcan_config copies
 
 
 def vcan_missing() -> str | None:
@@ -118,7 +122,7 @@ class Frame:
 
 
 def encode(name: str, **values: float) -> str:
-    """``ID#HEX`` for cansend."""
+    """``ID#HEX`` for cansend: a message of the shipped classic DBC by name."""
     msg = DB.get_message_by_name(name)
     return f"{msg.frame_id:03X}#{msg.encode(values).hex().upper()}"
 
@@ -127,22 +131,113 @@ def cansend(frame: str) -> None:
     subprocess.run(["cansend", VCAN, frame], check=True, timeout=30)
 
 
-def goal(x: float, y: float, theta: float) -> None:
-    cansend(encode("GOAL_POSE", X=x, Y=y, Theta=theta))
+def cansend_text(frame: OutFrame) -> str:
+    """``ID#HEX`` for cansend; an extended ID in eight digits (which is how cansend
+    tells the two apart)."""
+    ident = f"{frame.arbitration_id:08X}" if frame.is_extended_id else f"{frame.arbitration_id:03X}"
+    return f"{ident}#{frame.data.hex().upper()}"
 
 
-def control(command: int) -> None:
-    cansend(f"{CONTROL_ID:03X}#{command:02X}")
+class Wire:
+    """One config's protocol as the tests see it on the bus, through candrive's own codec
+    (the daemon's role map, so J1939 and 29-bit IDs come out as the daemon sends them):
+    the IDs of the daemon's frames and the drive's feedback, the host's frames, and the
+    daemon's frames decoded by their DBC signal names (``X``, ``State``, ``Alive``, ...).
+    """
+
+    def __init__(self, cfg: Path) -> None:
+        from candrive.busclient import OutputDecoder
+        from candrive.codec.peer import Peer
+        from candrive.codec.roles import load_codec
+        from candrive.configfile import load_config
+
+        codec = load_codec(load_config(cfg))
+        self.codec = codec
+        self.peer = Peer(codec)
+        self._decoder = OutputDecoder(codec)
+        roles = codec.roles
+
+        def sent_as(role: str) -> tuple[int, bool]:
+            m = roles[role].message
+            return codec.send_id(m), m.is_extended_frame
+
+        (pose, pose_ext), (status, status_ext) = sent_as("pose_x"), sent_as("status_state")
+        cmd, cmd_ext = sent_as(codec.kind.command_roles[0])
+        self.pose_id, self.status_id, self.cmd_id = pose, status, cmd
+        self.feedback_ids = codec.feedback_ids  # as the drive sends them (the DBC's IDs)
+        self.ids = frozenset({pose, status, cmd}) | self.feedback_ids
+        # (ID, extended) of what the tests watch: a J1939 config's are all 29-bit
+        self.extended = {pose: pose_ext, status: status_ext, cmd: cmd_ext}
+        for fid, ext in codec.feedback_keys:
+            self.extended[fid] = ext
+        self._signal = {n: r.signal.name for n, r in roles.roles.items()}
+        # the roles whose signals are integers (scale 1, offset 0), read as ints as cantools
+        # reads them: status bits are tested with &
+        self._ints = frozenset(
+            n
+            for n, r in roles.roles.items()
+            if not r.signal.is_float
+            and isinstance(r.signal.scale, int)
+            and isinstance(r.signal.offset, int)
+        )
+        zero = codec.kind.zero(codec, None)
+        assert zero is not None
+        (frame,) = codec.pack(zero)
+        self._zero = self._command(frame.data)
+
+    def decode(self, frame: Frame | tuple[Any, int, bytes]) -> dict[str, Any]:
+        """A watched frame's values by signal name, in the signals' units, integer
+        signals as ints (a HOLD joint command reads None)."""
+        can_id, data = (frame.can_id, frame.data) if isinstance(frame, Frame) else frame[1:]
+        values = self._decoder.decode(can_id, data, self.extended[can_id])
+        assert values is not None, f"not decodable: {can_id:X}#{data.hex()}"
+        return {
+            self._signal[role]: int(v) if role in self._ints and v is not None else v
+            for role, v in values.items()
+        }
+
+    def _command(self, data: bytes) -> dict[str, Any]:
+        values = self._decoder.decode(self.cmd_id, data, self.extended[self.cmd_id])
+        assert values is not None, f"not a command: {data.hex()}"
+        return {k: v for k, v in values.items() if k != "cmd_alive"}
+
+    def is_zero_command(self, data: bytes) -> bool:
+        """The kind's zero command (the wheels stopped; a machine's joint held), whatever
+        its alive counter."""
+        return self._command(data) == self._zero
+
+    def goal(self, x: float, y: float, theta: float) -> None:
+        """GOAL_POSE from the host (J1939: the host's source address, as the DBC has it)."""
+        for f in self.peer.encode_goal(x, y, theta):
+            cansend(cansend_text(f))
+
+    def control(self, command: int) -> None:
+        from candrive.frames import HostCommand
+
+        for f in self.peer.encode_control(HostCommand(command)):
+            cansend(cansend_text(f))
 
 
-def decode(frame: Frame | tuple[Any, int, bytes]) -> dict[str, Any]:
-    can_id, data = (frame.can_id, frame.data) if isinstance(frame, Frame) else frame[1:]
-    return dict(DB.decode_message(can_id, data, decode_choices=False))
+@functools.cache
+def classic() -> Wire:
+    """The shipped differential config's protocol (the default of the helpers below)."""
+    return Wire(CLASSIC_CONFIG)
 
 
-def is_zero_command(data: bytes) -> bool:
-    d = DB.decode_message(CMD_ID, data)
-    return d["LeftSpeed"] == 0 and d["RightSpeed"] == 0
+def goal(x: float, y: float, theta: float, wire: Wire | None = None) -> None:
+    (wire or classic()).goal(x, y, theta)
+
+
+def control(command: int, wire: Wire | None = None) -> None:
+    (wire or classic()).control(command)
+
+
+def decode(frame: Frame | tuple[Any, int, bytes], wire: Wire | None = None) -> dict[str, Any]:
+    return (wire or classic()).decode(frame)
+
+
+def is_zero_command(data: bytes, wire: Wire | None = None) -> bool:
+    return (wire or classic()).is_zero_command(data)
 
 
 class Monitor:
@@ -153,8 +248,14 @@ class Monitor:
     watches a whole fault scenario.  A kernel filter keeps everything else out.
     """
 
-    def __init__(self, ids: frozenset[int] = WATCHED, channel: str = VCAN) -> None:
-        self.ids = ids
+    def __init__(
+        self,
+        ids: frozenset[int] | None = None,
+        channel: str = VCAN,
+        wire: Wire | None = None,
+    ) -> None:
+        self.wire = wire or classic()
+        self.ids = self.wire.ids if ids is None else ids
         self.channel = channel
         self.frames: list[Frame] = []
         self._lock = threading.Lock()
@@ -175,7 +276,7 @@ class Monitor:
         while not self._stop.is_set():
             try:
                 s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-                filters = b"".join(struct.pack("=II", i, 0x7FF) for i in sorted(self.ids))
+                filters = b"".join(self._filter(i) for i in sorted(self.ids))
                 s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, filters)
                 s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
                 s.bind((self.channel,))
@@ -192,11 +293,19 @@ class Monitor:
                         continue
                     except OSError:
                         break  # down or gone: re-open
-                    can_id, dlc = struct.unpack_from("=IB", raw)
+                    can_id, dlc = struct.unpack_from("=IB", raw)  # (the EFF flag dropped)
                     sec, nsec = struct.unpack_from("@ll", anc[0][2])
                     f = Frame(sec + nsec * 1e-9, can_id & 0x1FFFFFFF, raw[8 : 8 + dlc])
                     with self._lock:
                         self.frames.append(f)
+
+    def _filter(self, can_id: int) -> bytes:
+        """A kernel filter passing exactly this ID with its type (the wire's, else
+        standard), so an extended frame never passes for a standard one."""
+        eff = socket.CAN_EFF_FLAG
+        if self.wire.extended.get(can_id, False):
+            return struct.pack("=II", can_id | eff, eff | socket.CAN_EFF_MASK)
+        return struct.pack("=II", can_id, eff | socket.CAN_SFF_MASK)
 
     def of(self, can_id: int, since: float = -1.0) -> list[Frame]:
         with self._lock:
@@ -210,8 +319,8 @@ class Monitor:
         return None
 
     def status(self) -> dict[str, Any] | None:
-        f = self.last(STATUS_ID)
-        return None if f is None else decode(f)
+        f = self.last(self.wire.status_id)
+        return None if f is None else self.wire.decode(f)
 
     def wait(self, what: str, pred: Callable[[], bool], timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -225,8 +334,8 @@ class Monitor:
         found: dict[str, Any] = {}
 
         def pred() -> bool:
-            for f in reversed(self.of(STATUS_ID, since)):
-                d = decode(f)
+            for f in reversed(self.of(self.wire.status_id, since)):
+                d = self.wire.decode(f)
                 if d["State"] == state:
                     found.update(d)
                     return True
