@@ -559,3 +559,107 @@ def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> Non
         ip("link", "set", VCAN, "down")
         ip("link", "set", VCAN, "mtu", "16")
         ip("link", "set", VCAN, "up")
+
+
+# the wheel loader's J1939 IDs (dbc/wheel-loader-j1939.dbc, dbc/candrive-j1939.dbc)
+CCVS1_ID = 0x18FEF103  # priority 6, PGN 65265 (0xFEF1), from the transmission (SA 0x03)
+ARTICULATION_ID = 0x0CFF108C  # priority 3, PGN 0xFF10, from the angle sensor (SA 0x8C)
+MACHINE_CMD_ID = 0x0CEF2780  # priority 3, PGN 0xEF00 to the machine (DA 0x27), SA 0x80
+J1939_OURS = {0x18FF2080, 0x18FF2180, 0x18FF2280}  # POSE, DRIVE_STATUS, VELOCITY (SA 0x80)
+J1939_GOAL_ID = 0x18FF3081  # GOAL_POSE from the host (SA 0x81)
+PRIORITY_7 = 0x1C000000  # (the priority bits 26-28 all set)
+CCVS1_AT_REST = "FF0000FFFFFFFFFF"  # wheel-based speed 0 km/h, the rest not available
+
+
+@pytest.mark.timeout(300)  # 49 s in the TCG guest on a loaded 2-core host (measured)
+def test_the_j1939_wheel_loader_drives_to_a_goal_on_vcan0(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`candrive run` and `candrive sim` for config/wheel-loader-j1939.yaml on vcan0: the
+    transmission's CCVS1 every 100 ms and the angle sensor's ARTICULATION every 20 ms
+    (two ECUs, two messages at their own rates), MACHINE_CMD out as PDU1 to the machine
+    controller, a goal from the host's address reached; the candump log replays to the
+    daemon's final POSE.  CCVS1's PGN from another source address is another ECU's
+    traffic, the transmission's at another priority is still its speed."""
+    cfg = j1939_vcan_config(tmp_path)
+    wire = Wire(cfg)  # the config's own codec: the IDs as the daemon and the sim use them
+    assert wire.feedback_ids == {CCVS1_ID, ARTICULATION_ID} and wire.cmd_id == MACHINE_CMD_ID
+    gx, gy, gth = 8.0, 1.0, 0.2  # a reverse-free S-bend: the joint steers both ways
+    dump = Candump(tmp_path)
+    with Monitor(wire=wire) as mon:
+        daemon = Daemon(cfg, tmp_path)
+        sim = Sim(cfg, tmp_path)
+        try:
+            wait_fed(mon)
+            t = time.time()
+            wire.goal(gx, gy, gth)
+            status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+            assert status["GoalsReached"] == 1 and status["Faults"] == 0, status
+            time.sleep(0.5)
+            # at rest: CCVS1 from SA 0x04 (not the transmission), then the transmission's
+            # CCVS1 at priority 7 (its PGN and SA: the same message)
+            cansend(f"{CCVS1_ID & ~0xFF | 0x04:08X}#{CCVS1_AT_REST}")
+            cansend(f"{CCVS1_ID | PRIORITY_7:08X}#{CCVS1_AT_REST}")
+            time.sleep(0.5)
+        finally:
+            assert sim.stop() == 0, sim.output()
+            time.sleep(0.5)  # (the daemon also reads what is queued when it stops)
+            assert daemon.stop() == 0, daemon.output()
+            dump.stop(signal.SIGINT)
+    lines = dump.path.read_text().splitlines()
+    ids = [ln.split()[2].split("#")[0] for ln in lines]
+    # every frame on the bus is a 29-bit one (candump -L writes those in 8 digits), and
+    # these are all the IDs there were
+    assert ids and all(len(i) == 8 for i in ids), sorted(set(i for i in ids if len(i) != 8))
+    seen = {int(i, 16) for i in ids}
+    foreign, prio7 = CCVS1_ID & ~0xFF | 0x04, CCVS1_ID | PRIORITY_7
+    expected = {CCVS1_ID, ARTICULATION_ID, MACHINE_CMD_ID, J1939_GOAL_ID, foreign, prio7}
+    assert seen == expected | J1939_OURS, sorted(hex(i) for i in seen ^ (expected | J1939_OURS))
+    frames = dump.frames()
+    # each ECU at its own rate: 5 angle frames per speed frame (judged by the counts, which
+    # a stalled guest leaves alone: the sim catches up on both schedules)
+    n_speed = sum(1 for f in frames if f[1] == CCVS1_ID)
+    n_joint = sum(1 for f in frames if f[1] == ARTICULATION_ID)
+    assert n_speed > 20 and n_joint / n_speed == pytest.approx(0.100 / 0.020, rel=0.1), (
+        n_speed,
+        n_joint,
+    )
+    # our commands: PDU1 to the machine controller, the joint steered (not HOLD) on the way
+    cmds = [wire.decode(f) for f in frames if f[1] == MACHINE_CMD_ID]
+    moving = [d for d in cmds if d["SpeedSetpoint"] > 0]
+    assert moving and any(d["JointAngleSetpoint"] for d in moving)
+    assert wire.is_zero_command(next(f[2] for f in reversed(frames) if f[1] == MACHINE_CMD_ID))
+    # the POSE frames show arrival (within the tolerances and the signals' resolution),
+    # and the machine stays there (a few mm, mrad as its speed decays after the stop)
+    at = next(
+        i
+        for i, f in enumerate(frames)
+        if f[1] == wire.status_id and wire.decode(f)["State"] == STATE_ARRIVED
+    )
+    with capsys.disabled():  # the figures the closing note quotes
+        print(
+            f"\nj1939: {n_speed} CCVS1, {n_joint} ARTICULATION frames "
+            f"({n_joint / n_speed:.3f} per CCVS1), {len(cmds)} MACHINE_CMD; "
+            f"goal reached {frames[at][0] - t:.1f} s after it was sent"
+        )
+    arrived = last_pose(frames[:at], wire)
+    assert math.hypot(arrived["X"] - gx, arrived["Y"] - gy) <= 0.10 + 0.0015, arrived
+    assert abs(arrived["Theta"] - gth) <= 0.05 + 0.0001, arrived
+    pose = last_pose(frames, wire)
+    assert math.hypot(pose["X"] - gx, pose["Y"] - gy) <= 0.10 + 0.02, pose
+    assert abs(pose["Theta"] - gth) <= 0.05 + 0.01, pose
+    # candrive replay of the candump log reproduces the daemon's final POSE
+    res = replay(cfg, dump.path)
+    assert_pose_equal(pose, res["final_pose"])
+    # every feedback frame on the bus reached the daemon, the priority-7 one among them;
+    # the foreign one did not even reach the process (the kernel filters pass CCVS1's
+    # PGN from SA 0x03 only), while replay, reading the whole log, calls it unknown_id
+    counts = daemon.summary()
+    n_fb = n_speed + n_joint + 1
+    assert fed_frames(counts) == n_fb == sim.sent() + 1, (counts, sim.sent())
+    for cls in FEEDBACK_CLASSES:
+        assert counts.get(cls, 0) == res["frames"][cls], (cls, counts, res["frames"])
+    assert counts["feedback"] == n_fb, counts  # none rejected
+    assert counts["command_input"] == 1 and counts["received"] == n_fb + 1, counts
+    assert "unknown_id" not in counts and counts["kernel_dropped"] == 0, counts
+    assert res["frames"]["unknown_id"] == 1, res["frames"]
