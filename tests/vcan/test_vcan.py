@@ -355,6 +355,17 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     }
 
 
+def assert_a_flood(frames: list[Any]) -> None:
+    """The test's premise: the foreign frames outnumber our feedback.  Judged against
+    the feedback over the same time, not per wall-clock second: the guest delivered ~800
+    flood frames/s on an idle host and ~230/s beside a CPU load of 2x the cores, while
+    the 100 Hz feedback slows with the same load."""
+    flood = [f for f in frames if f[1] == 0x101]
+    t0, t1 = flood[0][0], flood[-1][0]
+    feedback = [f for f in frames if f[1] == 0x100 and t0 <= f[0] <= t1]
+    assert len(flood) > len(feedback) > 500, (len(flood), len(feedback))
+
+
 def test_flood_of_foreign_frames_loses_no_feedback(
     flood_run: dict[str, Any], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -369,7 +380,7 @@ def test_flood_of_foreign_frames_loses_no_feedback(
             f"\nflood: {len(flood)} frames at {len(flood) / (t1 - t0):.0f}/s on 0x101; "
             f"{len(during)} frames on the bus meanwhile, {rate:.0f}/s sustained"
         )
-    assert len(flood) > 3_000  # > 300 frames/s over the 10 s, beside 100 Hz feedback
+    assert_a_flood(frames)
     counts = flood_run["daemon"].summary()
     # every frame the sim sent was read, and classified as replay classifies the log: a
     # sim stalled between sampling its counters and sending (the guest is emulated and
@@ -391,7 +402,7 @@ def test_kernel_filters_keep_foreign_ids_out_of_the_process(flood_run: dict[str,
     # everything the daemon read was ours: the flood never reached the process
     assert counts["received"] == ours
     assert "unknown_id" not in counts
-    assert sum(1 for f in frames if f[1] == 0x101) > 3_000
+    assert_a_flood(frames)
 
 
 def test_socket_reader_equals_python_can_on_a_real_socket() -> None:
