@@ -91,11 +91,9 @@ class Codec:
         )
         self._check_keys()
         self._output_by_key: dict[int, str] = {}
-        for r in tx:
-            k = self.ids.key_of(r.message.frame_id, r.message.is_extended_frame)
-            self._output_by_key[k] = r.message.name
-            if r.message.is_j1939:  # ours to whomever it is addressed
-                self._output_by_key[k | j1939_ids.FOREIGN_DA] = r.message.name
+        for r in tx:  # every key its frames match (a J1939 output: to any destination)
+            for k in self.ids.keys_of(r.message.frame_id, r.message.is_extended_frame):
+                self._output_by_key[k] = r.message.name
         self._by_key = {self.ids.key_of(*k): v for k, v in self._handlers.items()}
         # table key → DBC frame ID of the feedback messages (the kinds' batch decoders)
         self._feedback_fid = {self.ids.key_of(*k): k[0] for k in self.feedback_keys}
