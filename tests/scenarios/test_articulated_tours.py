@@ -180,3 +180,24 @@ def test_goals_arrive_with_the_joint_rate_correction_and_truth_follows() -> None
         worst = max(worst, h.true_error(goal[0], goal[1]))
     # ~400 m of driving: the seed's odometry ends metres from the truth here
     assert worst < 0.3, worst
+
+
+@pytest.mark.parametrize("goal", [(2.5, 0.0, 0.0), (6.0, 0.5, 0.0), (12.0, 0.0, 0.0)])
+def test_a_near_goal_is_driven_to_without_a_loop(goal: tuple[float, float, float]) -> None:
+    """A goal a few metres ahead (straight, or just aside) is driven to directly: the
+    planned path is at most the detour bound × the shortest one (it was a ~30 m loop
+    when the shortest path was a straight written with zero-length end arcs)."""
+    from candrive.control.dubins import shortest
+    from candrive.kinematics import Pose
+
+    h = harness()
+    p0 = h.core.pose
+    assert h.drive_to(*goal, timeout_s=120.0), (goal, h.core.state, h.core.faults)
+    ctl = h.core.controller
+    r = ctl.p.planning_radius_m
+    direct = shortest(Pose(p0.x, p0.y, p0.theta), Pose(*goal), r).length_m
+    assert ctl.first_plan_length_m <= 1.25 * direct + 1e-9, (ctl.first_plan_length_m, direct)
+    p = h.core.pose
+    c = CFG.control
+    assert math.hypot(p.x - goal[0], p.y - goal[1]) <= c.position_tolerance_m
+    assert abs(angle_diff(p.theta, goal[2])) <= c.heading_tolerance_rad

@@ -129,23 +129,29 @@ class PathFollower(Supervisor):
         The joint unwinding at the last curvature step swings the front body (the b·φ̇
         term), an error the follower needs a few metres to take out.  When the full
         approach would make the path more than ``APPROACH_DETOUR`` × the direct one (a
-        near goal needing a loop), half of it is used.
+        near goal needing a loop), half of it is used; when that would too, or when the
+        direct path is one straight or ends with one of at least half the approach, the
+        direct path is used.
         """
         assert self.goal is not None
         g = self.goal
         r = self.p.planning_radius_m
-        direct = shortest(pose, Pose(g.x, g.y, g.theta), r)
+        direct = _trimmed(shortest(pose, Pose(g.x, g.y, g.theta), r))
         full = self.p.approach_m
+        tail = _final_straight_m(direct)
+        self.path = None
         for a in (full, full / 2):
-            if direct.word[-1] == "S" and direct.lengths_m[-1] >= a:
-                self.path = direct  # it ends straight already
+            if tail >= min(a, direct.length_m) - 1e-9:
+                self.path = direct  # it ends straight already (or is one straight)
                 break
             pre = Pose(g.x - a * math.cos(g.theta), g.y - a * math.sin(g.theta), g.theta)
             via = shortest(pose, pre, r)
-            self.path = DubinsPath(via.start, via.radius_m, via.word + "S", (*via.lengths_m, a))
-            if self.path.length_m <= APPROACH_DETOUR * direct.length_m:
+            path = DubinsPath(via.start, via.radius_m, via.word + "S", (*via.lengths_m, a))
+            if path.length_m <= APPROACH_DETOUR * direct.length_m:
+                self.path = path
                 break
-        assert self.path is not None
+        if self.path is None:
+            self.path = direct  # any approach would be a loop: a near goal, just aside
         self._pts = self.path.sample(self.p.sample_step_m)
         self._idx = 0
 
@@ -280,3 +286,17 @@ class PathFollower(Supervisor):
             self.fault(Fault.TIMEOUT, t, pose)
             return True
         return False
+
+
+def _trimmed(path: DubinsPath) -> DubinsPath:
+    """The path without its trailing zero-length segments (a goal straight ahead is an
+    "LSL" whose arcs have length 0): what it ends with is what it drives last."""
+    n = len(path.word)
+    while n > 1 and path.lengths_m[n - 1] <= 1e-9 * max(1.0, path.radius_m):
+        n -= 1
+    return DubinsPath(path.start, path.radius_m, path.word[:n], tuple(path.lengths_m[:n]))
+
+
+def _final_straight_m(path: DubinsPath) -> float:
+    """The length of the straight a (trimmed) path ends with, else 0."""
+    return float(path.lengths_m[-1]) if path.word[-1] == "S" else 0.0
