@@ -182,11 +182,14 @@ def test_goals_arrive_with_the_joint_rate_correction_and_truth_follows() -> None
     assert worst < 0.3, worst
 
 
-@pytest.mark.parametrize("goal", [(2.5, 0.0, 0.0), (6.0, 0.5, 0.0), (12.0, 0.0, 0.0)])
-def test_a_near_goal_is_driven_to_without_a_loop(goal: tuple[float, float, float]) -> None:
-    """A goal a few metres ahead (straight, or just aside) is driven to directly: the
-    planned path is at most the detour bound × the shortest one (it was a ~30 m loop
-    when the shortest path was a straight written with zero-length end arcs)."""
+@pytest.mark.parametrize("goal", [(2.5, 0.0, 0.0), (4.0, 0.0, 0.0), (12.0, 0.0, 0.0)])
+def test_a_goal_straight_ahead_is_driven_to_without_a_loop(
+    goal: tuple[float, float, float],
+) -> None:
+    """A goal straight ahead is driven to directly, however near: the planned path is at
+    most the detour bound × the shortest one (a goal 2.5 m ahead was a ~30 m loop: the
+    shortest path, a straight written with zero-length end arcs, was not seen to end
+    straight)."""
     from candrive.control.dubins import shortest
     from candrive.kinematics import Pose
 

@@ -129,9 +129,9 @@ class PathFollower(Supervisor):
         The joint unwinding at the last curvature step swings the front body (the b·φ̇
         term), an error the follower needs a few metres to take out.  When the full
         approach would make the path more than ``APPROACH_DETOUR`` × the direct one (a
-        near goal needing a loop), half of it is used; when that would too, or when the
-        direct path is one straight or ends with one of at least half the approach, the
-        direct path is used.
+        near goal needing a loop), half of it is used.  A direct path that is one
+        straight (a goal straight ahead), or ends with one as long as the approach, is
+        used as it is.
         """
         assert self.goal is not None
         g = self.goal
@@ -139,19 +139,16 @@ class PathFollower(Supervisor):
         direct = _trimmed(shortest(pose, Pose(g.x, g.y, g.theta), r))
         full = self.p.approach_m
         tail = _final_straight_m(direct)
-        self.path = None
         for a in (full, full / 2):
             if tail >= min(a, direct.length_m) - 1e-9:
                 self.path = direct  # it ends straight already (or is one straight)
                 break
             pre = Pose(g.x - a * math.cos(g.theta), g.y - a * math.sin(g.theta), g.theta)
             via = shortest(pose, pre, r)
-            path = DubinsPath(via.start, via.radius_m, via.word + "S", (*via.lengths_m, a))
-            if path.length_m <= APPROACH_DETOUR * direct.length_m:
-                self.path = path
+            self.path = DubinsPath(via.start, via.radius_m, via.word + "S", (*via.lengths_m, a))
+            if self.path.length_m <= APPROACH_DETOUR * direct.length_m:
                 break
-        if self.path is None:
-            self.path = direct  # any approach would be a loop: a near goal, just aside
+        assert self.path is not None
         self._pts = self.path.sample(self.p.sample_step_m)
         self._idx = 0
 
