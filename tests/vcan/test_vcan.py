@@ -7,10 +7,12 @@ with the reason, where vcan0 is absent, and fails instead under CANDRIVE_REQUIRE
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +58,26 @@ def wait_feedback(mon: Monitor, n: int = 20) -> None:
     mon.wait("the plant's feedback", lambda: len(mon.of(FEEDBACK_ID)) >= n, START_TIMEOUT_S)
 
 
+@contextlib.contextmanager
+def run_and_sim(
+    cfg: Path, tmp: Path, wire: Wire | None = None
+) -> Iterator[tuple[Monitor, Daemon, Sim, Candump]]:
+    """`candrive run` and `candrive sim` as processes on vcan0, beside candump and a
+    monitor.  On the way out the sim stops first, then (its last frames read) the
+    daemon, then candump; both processes must exit 0."""
+    dump = Candump(tmp)
+    with Monitor(wire=wire) as mon:
+        daemon = Daemon(cfg, tmp)
+        sim = Sim(cfg, tmp)
+        try:
+            yield mon, daemon, sim, dump
+        finally:
+            assert sim.stop() == 0, sim.output()
+            time.sleep(0.5)  # (the daemon also reads what is queued when it stops)
+            assert daemon.stop() == 0, daemon.output()
+            dump.stop(signal.SIGINT)
+
+
 def wait_fed(mon: Monitor) -> None:
     """Until the daemon has taken feedback: NO_FEEDBACK_YET (warning bit 0) has cleared."""
 
@@ -94,22 +116,13 @@ def fed_frames(counts: dict[str, int]) -> int:
 def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: Path) -> None:
     """`candrive run` and `candrive sim` as processes; the goal comes from cansend."""
     cfg = vcan_config(tmp_path)
-    dump = Candump(tmp_path)
-    with Monitor() as mon:
-        daemon = Daemon(cfg, tmp_path)
-        sim = Sim(cfg, tmp_path)
-        try:
-            wait_feedback(mon)
-            t = time.time()
-            goal(1.0, 0.5, 0.0)
-            status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
-            assert status["GoalsReached"] == 1
-            time.sleep(0.5)
-        finally:
-            assert sim.stop() == 0, sim.output()
-            time.sleep(0.5)
-            assert daemon.stop() == 0, daemon.output()
-            dump.stop(signal.SIGINT)
+    with run_and_sim(cfg, tmp_path) as (mon, daemon, sim, dump):
+        wait_feedback(mon)
+        t = time.time()
+        goal(1.0, 0.5, 0.0)
+        status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+        assert status["GoalsReached"] == 1
+        time.sleep(0.5)
     frames = dump.frames()
     # the POSE frames show arrival: the last POSE before the first ARRIVED status lies
     # within the tolerances (and the signal's resolution) ...
@@ -534,22 +547,14 @@ def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> Non
     ip("link", "set", VCAN, "mtu", "72")
     ip("link", "set", VCAN, "up")
     try:
-        dump = Candump(tmp_path)
-        with Monitor() as mon:  # a classic socket: it sees the classic host messages only
-            daemon = Daemon(cfg, tmp_path)
-            sim = Sim(cfg, tmp_path)
-            try:
-                wait_fed(mon)
-                t = time.time()
-                goal(0.5, 0.2, 0.0)
-                status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
-                assert status["GoalsReached"] == 1 and status["Faults"] == 0
-                time.sleep(0.5)
-            finally:
-                assert sim.stop() == 0, sim.output()
-                time.sleep(0.5)
-                assert daemon.stop() == 0, daemon.output()
-                dump.stop(signal.SIGINT)
+        # the monitor's socket is classic: it sees the classic host messages only
+        with run_and_sim(cfg, tmp_path) as (mon, daemon, sim, dump):
+            wait_fed(mon)
+            t = time.time()
+            goal(0.5, 0.2, 0.0)
+            status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+            assert status["GoalsReached"] == 1 and status["Faults"] == 0
+            time.sleep(0.5)
         text = dump.path.read_text().splitlines()
         fb = [ln for ln in text if " 100##" in ln]
         cmd = [ln for ln in text if " 200##" in ln]
@@ -596,27 +601,18 @@ def test_the_j1939_wheel_loader_drives_to_a_goal_on_vcan0(
     wire = Wire(cfg)  # the config's own codec: the IDs as the daemon and the sim use them
     assert wire.feedback_ids == {CCVS1_ID, ARTICULATION_ID} and wire.cmd_id == MACHINE_CMD_ID
     gx, gy, gth = 8.0, 1.0, 0.2  # a reverse-free S-bend: the joint steers both ways
-    dump = Candump(tmp_path)
-    with Monitor(wire=wire) as mon:
-        daemon = Daemon(cfg, tmp_path)
-        sim = Sim(cfg, tmp_path)
-        try:
-            wait_fed(mon)
-            t = time.time()
-            wire.goal(gx, gy, gth)
-            status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
-            assert status["GoalsReached"] == 1 and status["Faults"] == 0, status
-            time.sleep(0.5)
-            # at rest: CCVS1 from SA 0x04 (not the transmission), then the transmission's
-            # CCVS1 at priority 7 (its PGN and SA: the same message)
-            cansend(f"{CCVS1_ID & ~0xFF | 0x04:08X}#{CCVS1_AT_REST}")
-            cansend(f"{CCVS1_ID | PRIORITY_7:08X}#{CCVS1_AT_REST}")
-            time.sleep(0.5)
-        finally:
-            assert sim.stop() == 0, sim.output()
-            time.sleep(0.5)  # (the daemon also reads what is queued when it stops)
-            assert daemon.stop() == 0, daemon.output()
-            dump.stop(signal.SIGINT)
+    with run_and_sim(cfg, tmp_path, wire) as (mon, daemon, sim, dump):
+        wait_fed(mon)
+        t = time.time()
+        wire.goal(gx, gy, gth)
+        status = mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=t)
+        assert status["GoalsReached"] == 1 and status["Faults"] == 0, status
+        time.sleep(0.5)
+        # at rest: CCVS1 from SA 0x04 (not the transmission), then the transmission's
+        # CCVS1 at priority 7 (its PGN and SA: the same message)
+        cansend(f"{CCVS1_ID & ~0xFF | 0x04:08X}#{CCVS1_AT_REST}")
+        cansend(f"{CCVS1_ID | PRIORITY_7:08X}#{CCVS1_AT_REST}")
+        time.sleep(0.5)
     lines = dump.path.read_text().splitlines()
     ids = [ln.split()[2].split("#")[0] for ln in lines]
     # every frame on the bus is a 29-bit one (candump -L writes those in 8 digits), and
