@@ -11,7 +11,7 @@ robot:
   max_speed_mps: 5.0            # clamps speed commands, m/s
   # odometry: add the joint-rate term b*dphi to dtheta. On the project's 1.1 km drift bench
   # (bench/bench_articulated_drift.py) the odometry ends 0.11 m from the truth with it and
-  # 6.1 m without; false gives the seed's own formula, dtheta = ds*sin(phi)/(a*cos(phi) + b).
+  # 6.1 m without; false gives Hellström's (2011) formula, dtheta = ds*sin(phi)/(a*cos(phi) + b).
   joint_rate_correction: true
   speed_scale: 1.0              # calibration: true speed = reported speed x this
   # differential-only keys (ignored here, kept for completeness):

@@ -53,8 +53,8 @@ control:
   command_rate_hz: 50           # control tick and command frame rate, Hz
   # feedback_cycle_s: 0.010     # default: the feedback message's GenMsgCycleTime
   # feedback_timeout_s: 0.2     # default: max(5 x feedback cycle, 0.2 s)
-  v_ahead_mps: 0.3              # seed's v_ahead: cruise speed while driving, m/s
-  v_rot_mps: 0.1                # seed's v_rot: wheel speed while turning in place, m/s
+  v_ahead_mps: 0.3              # Hellström's v_ahead: cruise speed while driving, m/s
+  v_rot_mps: 0.1                # Hellström's v_rot: wheel speed while turning in place, m/s
   max_accel_mps2: 0.5           # on the body's linear speed, m/s^2
   max_angular_accel_radps2: 2.0 # on the body's angular speed, rad/s^2
   # max_jerk_mps3: 2.0          # optional jerk limit, m/s^3 (unset by default)
