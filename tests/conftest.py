@@ -46,6 +46,9 @@ ROOT = Path(__file__).resolve().parent.parent
 # the whole session, subprocesses included.
 STATE_HOME = Path(tempfile.mkdtemp(prefix="candrive-test-state-"))
 os.environ["XDG_STATE_HOME"] = str(STATE_HOME)
+# nor the user's cache (``candrive replay`` caches role maps there)
+CACHE_HOME = Path(tempfile.mkdtemp(prefix="candrive-test-cache-"))
+os.environ["XDG_CACHE_HOME"] = str(CACHE_HOME)
 os.environ.pop("STATE_DIRECTORY", None)
 
 

@@ -81,10 +81,14 @@ def test_pure_modules_read_no_clock() -> None:
 
 
 def test_the_check_itself_sees_io_imports() -> None:
-    """The subprocess check is not vacuous: a shell module does pull those in."""
+    """The subprocess check is not vacuous: a shell module does pull those in (and
+    reading a DBC, cantools)."""
     code = (
         "import importlib, sys\n"
         "importlib.import_module('candrive.daemon')\n"
+        "from candrive.codec.roles import load_codec\n"
+        "from candrive.configfile import load_config\n"
+        "load_codec(load_config('config/diffdrive.yaml'))\n"
         "print(all(m in sys.modules for m in ('asyncio', 'can', 'cantools')))\n"
     )
     out = subprocess.run(

@@ -422,3 +422,12 @@ def test_can_fd_brs_defaults_to_true_and_must_be_a_boolean(tmp_path: Path) -> No
     assert load_config(write_config(tmp_path, edit={"can.fd_brs": False})).can.fd_brs is False
     with pytest.raises(ConfigError, match=r"can\.fd_brs"):
         load_config(write_config(tmp_path, edit={"can.fd_brs": "yes"}))
+
+
+def test_the_interfaces_taken_without_python_can_are_python_cans() -> None:
+    """``can.interface`` names taken without importing python-can are real ones."""
+    from can.interfaces import VALID_INTERFACES
+
+    from candrive.configfile import COMMON_INTERFACES
+
+    assert COMMON_INTERFACES.issubset(VALID_INTERFACES)

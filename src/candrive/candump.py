@@ -28,13 +28,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import can
 import numpy as np
 import numpy.typing as npt
 
 from candrive.frames import CAN_EFF_MASK, CAN_ERR_FLAG, fd_length
+
+if TYPE_CHECKING:
+    import can
 
 U8 = npt.NDArray[np.uint8]
 I64 = npt.NDArray[np.int64]
@@ -81,6 +83,8 @@ def parse_candump_line(line: str) -> can.Message | None:
     with the CAN_ERR_FLAG bit is an error frame (candump writes any error class so;
     python-can recognizes only the bus-error class).
     """
+    import can  # here, not at the top: the bulk parser needs no python-can
+
     if len(line) > MAX_LINE_BYTES:
         raise ValueError(f"line longer than {MAX_LINE_BYTES} bytes")
     temp = line.strip()

@@ -440,9 +440,15 @@ def _path(s: _Section, key: str, text: str) -> Path:
         raise s.error(key, f"cannot expand {text!r}: {e}") from None
 
 
+# interfaces python-can certainly has (a test holds them to its VALID_INTERFACES)
+COMMON_INTERFACES = frozenset({"socketcan", "virtual"})
+
+
 def _interface(s: _Section) -> str:
     """``can.interface``: one of python-can's interfaces (``run`` would fail on another)."""
     name = s.string("interface", "socketcan") or "socketcan"
+    if name in COMMON_INTERFACES:
+        return name  # no python-can import (0.06 CPU-s) for what every config names
     from can.interfaces import VALID_INTERFACES
 
     if name not in VALID_INTERFACES:

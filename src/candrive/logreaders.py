@@ -23,9 +23,10 @@ import io
 import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-import can
+if TYPE_CHECKING:
+    import can
 
 from candrive.candump import MAX_LINE_BYTES, parse_candump_line, read_chunks, timestamp_us
 from candrive.errors import DataError, InputMissingError
@@ -332,6 +333,8 @@ def _is_header(fmt: str, index: int, line: str) -> bool:
 
 
 def _text_reader_class(fmt: str) -> Any:
+    import can  # python-can costs 0.06 CPU-s to import: only for the formats that need it
+
     return {".asc": can.ASCReader, ".csv": can.CSVReader, ".trc": can.TRCReader}[fmt]
 
 
@@ -393,6 +396,8 @@ def _iter_text(
 
 
 def _iter_binary(path: Path, strict: bool, on_malformed: OnMalformed) -> Iterator[can.Message]:
+    import can
+
     try:
         reader = can.LogReader(str(path))
     except ImportError as e:

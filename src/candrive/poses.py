@@ -35,6 +35,5 @@ def parse_pose(text: str, what: str, *, degrees: bool = False) -> Pose:
 def describe(pose: Pose) -> str:
     """A pose for people: metres, and the heading in radians and degrees."""
     return (
-        f"({pose.x:.3f} m, {pose.y:.3f} m, {pose.theta:.4f} rad = "
-        f"{math.degrees(pose.theta):.1f}°)"
+        f"({pose.x:.3f} m, {pose.y:.3f} m, {pose.theta:.4f} rad = {math.degrees(pose.theta):.1f}°)"
     )

@@ -673,7 +673,7 @@ def main(args: argparse.Namespace) -> int:
         if args.csv is not None:
             tmp_csv = args.csv.with_name(args.csv.name + ".part")
             csv_file = open(tmp_csv, "w", encoding="ascii", newline="\n")  # noqa: SIM115
-        codec = load_codec(cfg)
+        codec = load_codec(cfg, cached=True)
         sink = RowSink(csv_file, plot=args.plot is not None)
         res = Replayer(cfg, codec, opts, sink).run(list(args.logs))
         if csv_file is not None:

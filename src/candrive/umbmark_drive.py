@@ -168,6 +168,7 @@ def bus_run(
             faults = flag_names(Fault, tel.get("status_faults"))
             rec.why = f"goal {goal} not reached" + (f": fault {faults}" if ok else ": timeout")
             return rec
+
     # the end: the robot standing still (no wheel count has changed over settle_s of
     # feedback time, during which the daemon's POSE, every 20 ms, has caught up), not a
     # fixed wait: a heavy robot, or a loaded computer, takes longer to stop

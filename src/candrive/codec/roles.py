@@ -6,17 +6,19 @@ the robot kind's own rules hold (counters unscaled integers, command signals abl
 carry the robot's limits).  The feedback cycle and timeout and the outputs' cycles are
 resolved here too.  The result, a frozen :class:`~candrive.codec.rolemap.RoleMap` of
 plain data, is all the codec and the drive core ever see of the DBC.
+
+cantools (and with it python-can, which cantools imports) is imported only when a DBC
+is parsed or a value is first encoded, so that ``candrive replay`` with a cached role
+map (:mod:`candrive.codec.rolecache`) starts without either.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import cantools
-import cantools.database
-from cantools.database.errors import UnsupportedDatabaseFormatError
 
 from candrive.codec import j1939 as j1939_ids
 from candrive.codec.codec import Codec
@@ -35,8 +37,14 @@ def role_error(cfg: Config, role: str, what: str) -> ConfigError:
     return ConfigError(what, file=cfg.path, where=f"can.signals.{role}")
 
 
-def load_codec(cfg: Config) -> Codec:
-    """The codec for a config: its DBC read, its roles resolved and checked."""
+def load_codec(cfg: Config, cached: bool = False) -> Codec:
+    """The codec for a config: its DBC read, its roles resolved and checked.  With
+    ``cached``, the role map comes from the cache when the config, its DBC files and
+    candrive are unchanged (:mod:`candrive.codec.rolecache`)."""
+    if cached:
+        from candrive.codec.rolecache import cached_roles  # imports this module
+
+        return Codec(cfg, cached_roles(cfg, load_roles))
     return Codec(cfg, load_roles(cfg))
 
 
@@ -81,6 +89,27 @@ def load_roles(cfg: Config, db: Any | None = None) -> RoleMap:
     )
 
 
+@dataclass(frozen=True, slots=True)
+class CantoolsToRaw:
+    """A signal's physical → raw conversion: cantools' ``numeric_scaled_to_raw`` of the
+    conversion cantools builds from these fields (choices do not change it)."""
+
+    scale: Any
+    offset: Any
+    is_float: bool
+
+    def __call__(self, value: float) -> int | float:
+        raw: int | float = _conversion(self.scale, self.offset, self.is_float)(value)
+        return raw
+
+
+@functools.lru_cache(maxsize=None, typed=True)  # 2 and 2.0 apart, as cantools keeps them
+def _conversion(scale: Any, offset: Any, is_float: bool) -> Any:
+    from cantools.database.conversion import BaseConversion
+
+    return BaseConversion.factory(scale, offset, None, is_float).numeric_scaled_to_raw
+
+
 def signal_def(sig: Any, j1939: bool = False) -> SignalDef:
     """A cantools signal as plain data.  In a J1939 message an unsigned integer signal
     of 8, 16 or 32 bits has J1939's reserved, error and not-available raw values."""
@@ -102,7 +131,7 @@ def signal_def(sig: Any, j1939: bool = False) -> SignalDef:
         choices={int(k): str(v) for k, v in (sig.choices or {}).items()},
         receivers=tuple(sig.receivers or ()),
         multiplexed=sig.multiplexer_ids is not None,
-        to_raw=sig.conversion.numeric_scaled_to_raw,
+        to_raw=CantoolsToRaw(sig.scale, sig.offset, bool(sig.is_float)),
         not_valid_from=nv,
     )
 
@@ -297,6 +326,8 @@ def load_dbc(cfg: Config) -> tuple[Any, dict[str, Path], list[str]]:
     database, the file each message comes from and the nodes of all the files (cantools'
     merge keeps only the last file's).  Errors name the file (and line); a frame ID (with
     the same IDE flag) or a message name in two files names both."""
+    import cantools.database
+
     merged = cantools.database.can.Database(strict=True)
     sources: dict[str, Path] = {}
     node_names: list[str] = []
@@ -342,6 +373,9 @@ def _read_dbc(cfg: Config, path: Path) -> str:
 
 
 def _parse_dbc(text: str, path: Path) -> Any:
+    import cantools.database
+    from cantools.database.errors import UnsupportedDatabaseFormatError
+
     try:
         return cantools.database.load_string(text, database_format="dbc", strict=True)
     except UnsupportedDatabaseFormatError as e:

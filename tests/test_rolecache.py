@@ -1,0 +1,162 @@
+"""The role-map cache: exact round trips, every change a miss, a bad file a miss, and a
+cached ``candrive replay`` that imports neither cantools nor python-can."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from candrive.codec import rolecache
+from candrive.codec.rolemap import RoleMap
+from candrive.codec.roles import load_dbc, load_roles
+from candrive.config import Config
+from candrive.configfile import load_config
+from tests.conftest import ROOT
+
+CONFIGS = [
+    *sorted((ROOT / "config").glob("*.yaml")),
+    ROOT / "tests" / "data" / "exotic.yaml",
+    ROOT / "tests" / "data" / "articulated-split.yaml",
+    ROOT / "tests" / "data" / "j1939-articulated.yaml",
+]
+
+
+@pytest.fixture
+def cache_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    home = tmp_path / "cache"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(home))
+    return home
+
+
+class Counting:
+    """``load_roles`` that counts its calls: a call is a cache miss."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, cfg: Config) -> RoleMap:
+        self.calls += 1
+        return load_roles(cfg)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_a_role_map_survives_the_round_trip_exactly(path: Path) -> None:
+    roles = load_roles(load_config(path))
+    back = rolecache.decode(json.loads(json.dumps(rolecache.encode(roles))))
+    assert back == roles
+    for name, role in roles.roles.items():  # types too: 2 and 2.0 scale differently
+        b = back.roles[name]
+        assert type(b.signal.scale) is type(role.signal.scale), name
+        assert type(b.signal.offset) is type(role.signal.offset), name
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_the_conversion_is_cantools_own(path: Path) -> None:
+    """What the role map encodes with equals cantools' conversion of the same signal."""
+    cfg = load_config(path)
+    db = load_dbc(cfg)[0]
+    roles = load_roles(cfg)
+    values = [0.0, 1.0, -1.0, 0.5, 2.5, 123.456, -77.7, 1e3]
+    for role in roles.roles.values():
+        sig = db.get_message_by_name(role.message.name).get_signal_by_name(role.signal.name)
+        for v in values:
+            assert role.signal.to_raw(v) == sig.conversion.numeric_scaled_to_raw(v)
+
+
+def test_a_hit_builds_nothing_and_every_input_change_misses(
+    cache_home: Path, tmp_path: Path
+) -> None:
+    src = tmp_path / "cfg"
+    shutil.copytree(ROOT / "config", src / "config")
+    shutil.copytree(ROOT / "dbc", src / "dbc")
+    cfg_path = src / "config" / "diffdrive.yaml"
+    build = Counting()
+    first = rolecache.cached_roles(load_config(cfg_path), build)
+    assert build.calls == 1 and list(cache_home.glob("candrive/roles-*.json"))
+    assert rolecache.cached_roles(load_config(cfg_path), build) == first
+    assert build.calls == 1
+    # the DBC changes: a miss, and the new scale is what comes back
+    dbc = src / "dbc" / "diffdrive.dbc"
+    text = dbc.read_text()
+    old = "LeftSpeed : 0|16@1- (0.001,0) [-32.768|32.767]"
+    assert old in text
+    dbc.write_text(text.replace(old, "LeftSpeed : 0|16@1- (0.002,0) [-65.536|65.534]"))
+    second = rolecache.cached_roles(load_config(cfg_path), build)
+    assert build.calls == 2
+    assert second["left_speed_cmd"].signal.scale == 0.002
+    # the config changes: a miss
+    cfg_text = cfg_path.read_text()
+    cfg_path.write_text(cfg_text.replace("command_rate_hz: 50", "command_rate_hz: 40"))
+    rolecache.cached_roles(load_config(cfg_path), build)
+    assert build.calls == 3
+
+
+def test_a_bad_cache_file_is_a_miss_and_is_rewritten(cache_home: Path) -> None:
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    build = Counting()
+    good = rolecache.cached_roles(cfg, build)
+    (path,) = cache_home.glob("candrive/roles-*.json")
+    doc = json.loads(path.read_text())
+    hostile = json.dumps({"key": doc["key"], "roles": {"$": "Popen", "args": "rm -rf ~"}})
+    for content in ("", "{", "[]", '{"key": 1}', hostile, "\0" * 100):
+        path.write_text(content)
+        assert rolecache.cached_roles(cfg, build) == good
+    assert build.calls == 7
+    assert json.loads(path.read_text())["key"] == doc["key"]  # rewritten
+    assert rolecache.cached_roles(cfg, build) == good and build.calls == 7
+
+
+def test_without_a_writable_cache_replay_still_works(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))
+    build = Counting()
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    assert rolecache.cached_roles(cfg, build) == load_roles(cfg)
+    assert rolecache.cached_roles(cfg, build) is not None and build.calls == 2
+
+
+def test_the_cache_keeps_the_newest_entries(cache_home: Path) -> None:
+    d = cache_home / "candrive"
+    d.mkdir(parents=True)
+    for i in range(rolecache.MAX_ENTRIES + 5):
+        p = d / f"roles-{i:04d}.json"
+        p.write_text("{}")
+        os.utime(p, (1000 + i, 1000 + i))
+    rolecache.cached_roles(load_config(ROOT / "config" / "diffdrive.yaml"), Counting())
+    left = sorted(p.name for p in d.glob("roles-*.json"))
+    assert len(left) == rolecache.MAX_ENTRIES
+    assert "roles-0000.json" not in left and "roles-0068.json" in left
+
+
+def test_a_cached_replay_imports_neither_cantools_nor_python_can(tmp_path: Path) -> None:
+    """The point of the cache: start-up without them (the second run is the hit)."""
+    log = tmp_path / "one.log"
+    log.write_text("(1765500000.010000) can0 100#0000000000000000\n")
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    code = (
+        "import contextlib, io, json, sys\n"
+        "from candrive.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    rc = main(['replay', '--config', {str(ROOT / 'config' / 'diffdrive.yaml')!r},"
+        f" {str(log)!r}, '--json'])\n"
+        "print(json.dumps([rc, [m for m in ('cantools', 'can') if m in sys.modules]]))\n"
+    )
+    runs = [
+        json.loads(
+            subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+            ).stdout
+        )
+        for _ in range(2)
+    ]
+    assert runs[0] == [0, ["cantools", "can"]]  # the miss reads the DBC
+    assert runs[1] == [0, []]
