@@ -65,7 +65,9 @@ def candump_line(draw: st.DrawFn) -> tuple[str, bool]:
     if draw(st.integers(0, 4)) == 0:  # corrupt it
         ok = False
         pos = draw(st.integers(0, len(line) - 1))
-        ch = draw(st.sampled_from(list("G #().\tz9-")))
+        # the bytes next to the classes the template check tells apart: digits, hex
+        # letters either case, control bytes that |0x20 would turn into digits, non-ASCII
+        ch = draw(st.sampled_from([*"G #().\tz9-", *"@`/:gFf0", "\x10", "\x19", "\x00", "é"]))
         how = draw(st.sampled_from(["replace", "insert", "delete"]))
         if how == "replace":
             line = line[:pos] + ch + line[pos + 1 :]
@@ -136,6 +138,41 @@ def test_many_layouts_and_general_path() -> None:
         m = parse_candump_line(lines[i])
         assert m is not None
         assert int(pc.t_us[k]) == round(m.timestamp * 1e6) and int(pc.can_id[k]) == m.arbitration_id
+
+
+def test_more_widths_than_templates_and_shapes_of_one_width() -> None:
+    """Lines of more widths than get a template go through the general parser, and
+    lines of one width but another shape (std FD vs extended, R vs T, another channel)
+    each get their own template; all parse as the reference does."""
+    rng = random.Random(5)
+    lines = []
+    for _ in range(3000):
+        secs = rng.choice([5, 17, 123456, 1765500000, 999999999, 4242424242])
+        chan = rng.choice(["can0", "can1", "vcan0", "7"])
+        data = "".join(f"{rng.randrange(256):02x}" for _ in range(rng.randrange(9)))
+        frame = rng.choice(
+            [
+                f"{rng.randrange(0x800):03X}#{data}",
+                f"{rng.randrange(1 << 29):08X}#{data}",
+                f"{rng.randrange(0x800):03X}##{rng.randrange(4)}{data}",
+            ]
+        )
+        lines.append(
+            f"({secs}.{rng.randrange(10**6):06d}) {chan} {frame}{rng.choice(['', ' R', ' T'])}"
+        )
+    buf = "".join(ln + "\n" for ln in lines).encode()
+    assert len({len(ln) for ln in lines}) > candump._MAX_WIDTHS
+    for channel in (None, "can1"):
+        pc = parse_chunk(buf, channel)
+        assert pc.slow_lines.shape[0] == 0 and pc.line_index.shape[0] == len(lines)
+        for k, i in enumerate(pc.line_index.tolist()):
+            m = parse_candump_line(lines[i])
+            assert m is not None
+            assert int(pc.t_us[k]) == round(m.timestamp * 1e6), lines[i]
+            assert int(pc.can_id[k]) == m.arbitration_id and bool(pc.fd[k]) == m.is_fd
+            assert bytes(pc.data[k, : m.dlc]) == bytes(m.data) and int(pc.dlc[k]) == m.dlc
+            if channel is not None:
+                assert bool(pc.channel_ok[k]) == (str(m.channel) == channel)
 
 
 @settings(max_examples=300)

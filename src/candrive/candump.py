@@ -253,6 +253,8 @@ def split_lines(buf: bytes) -> tuple[U8, I64, I64]:
         starts[0] = 0
         starts[1:] = term[:-1] + 1
     ends = term.astype(np.int64)
+    if b"\r" not in buf:
+        return a, starts, ends
     # a CR before the LF belongs to the terminator
     nz = ends > starts
     has_cr = np.zeros(term.shape[0], bool)
@@ -540,45 +542,300 @@ _MAX_BATCH = 1 << 16  # lines parsed together
 
 
 def _parse_lines(a: U8, starts: I64, ends: I64, usable: BoolA, channel: str | None) -> ParsedChunk:
-    """:func:`parse_chunk` for one batch of lines (indices relative to the batch)."""
+    """:func:`parse_chunk` for one batch of lines (indices relative to the batch).
+
+    Lines are grouped by width; each of the most common widths learns a template from
+    its first line (:func:`_template`) and parses every line that fits it
+    (:func:`_parse_template`), up to three templates per width.  The rest go through
+    :func:`_parse_general`.
+    """
     n = starts.shape[0]
     parts: list[tuple[I64, ParsedChunk]] = []
-    odd_lines = np.flatnonzero(~usable & (ends > starts))
+    slow_parts: list[I64] = [np.flatnonzero(~usable & (ends > starts))]
     todo = np.flatnonzero(usable)
-    last = a.shape[0] - 1
-    for _ in range(_MAX_LAYOUTS):
-        if todo.shape[0] == 0:
-            break
-        # learn the layout from the first of the next few lines that has one
-        for first in todo[:16].tolist():
-            text = bytes(a[starts[first] : ends[first]])
-            o1 = text.find(b" ")
-            o2 = text.find(b" ", o1 + 1)
-            if o1 >= 10 and o2 > o1 + 1 and text[:1] == b"(" and text[o1 - 1 : o1] == b")":
-                break
-        else:
-            break
-        st = starts[todo]
-        ln = ends[todo] - st
-        ok = ln > o2 + 4
-        ok &= a[np.minimum(st + o1, last)] == SP
-        ok &= a[np.minimum(st + o2, last)] == SP
-        ok &= a[st] == LPAR
-        ok &= a[np.minimum(st + o1 - 1, last)] == RPAR
-        ok &= a[np.minimum(st + o1 - 8, last)] == DOT
-        for j in range(o1 + 1, o2):  # the channel name holds no space
-            ok &= a[np.minimum(st + j, last)] != SP
-        sel = todo[ok]
-        if sel.shape[0] == 0:
-            break
-        parts.append((sel, _parse_layout(a, starts[sel], ends[sel], o1, o2, channel)))
-        todo = todo[~ok]
+    rest: list[I64] = []
     if todo.shape[0]:
-        parts.append((todo, _parse_general(a, starts[todo], ends[todo], channel)))
+        # the block as aligned little-endian words (gathers from them cost a fifth of
+        # unaligned ones), with two words of zeros past its end
+        padded = np.zeros(((a.shape[0] + 7) // 8 + 2) * 8, np.uint8)
+        padded[: a.shape[0]] = a
+        words = padded.view("<u8")
+        widths = ends[todo] - starts[todo]
+        counts = np.bincount(widths)
+        common = np.argsort(counts)[::-1][:_MAX_WIDTHS]
+        common = common[counts[common] > 0]
+        for width in common.tolist():
+            sel = todo if common.shape[0] == 1 else todo[widths == width]
+            for _ in range(3):
+                first = int(starts[sel[0]])
+                tpl = _template(bytes(a[first : first + width]))
+                if tpl is None:
+                    break
+                fits, good, pc = _parse_template(words, starts[sel], tpl, channel)
+                if pc.line_index.shape[0]:
+                    parts.append((sel[fits], pc))
+                slow_parts.append(sel[fits][~good])
+                sel = sel[~fits]
+                if sel.shape[0] == 0:
+                    break
+            rest.append(sel)
+        if common.shape[0] < counts.nonzero()[0].shape[0]:
+            rest.append(todo[~np.isin(widths, common)])
+    left = np.sort(np.concatenate(rest)) if rest else np.empty(0, np.int64)
+    if left.shape[0]:
+        parts.append((left, _parse_general(a, starts[left], ends[left], channel)))
     res = _merge(parts, n, starts, ends)
-    if odd_lines.shape[0]:
-        res.slow_lines = np.union1d(res.slow_lines, odd_lines)
+    extra = np.concatenate(slow_parts)
+    if extra.shape[0]:
+        res.slow_lines = np.union1d(res.slow_lines, extra)
     return res
+
+
+_MAX_WIDTHS = 16  # line widths given a template per batch; lines of rarer widths: general
+
+
+@dataclass(frozen=True, slots=True)
+class _Template:
+    """The exact shape of one candump line: what every byte must be, and where the
+    fields are.  ``kinds`` holds per byte F (this very byte), D (a decimal digit) or H
+    (a hex digit)."""
+
+    width: int
+    line: bytes
+    kinds: bytes
+    secs: int  # number of seconds digits, from offset 1
+    dot: int
+    id_at: int
+    extended: bool
+    fd: bool
+    data_at: int
+    data_chars: int
+    channel: str
+
+
+def _template(line: bytes) -> _Template | None:
+    """The template of a classic or CAN FD data or error frame line; None for anything
+    else (remote frames, odd channels, malformed lines: :func:`_parse_general`)."""
+    width = len(line)
+    dot = line.find(b".")
+    if line[:1] != b"(" or not 2 <= dot <= 13:  # 1 to 12 digits of seconds
+        return None
+    close = dot + 7
+    if width < close + 4 or line[close : close + 2] != b") ":
+        return None
+    if not (line[1:dot].isdigit() and line[dot + 1 : close].isdigit()):
+        return None
+    o2 = line.find(b" ", close + 2)
+    chan = line[close + 2 : o2]
+    if o2 < 0 or not chan or not chan.isascii():
+        return None
+    frame = line[o2 + 1 :]
+    if len(frame) >= 2 and frame[-2:-1] == b" " and frame[-1:] in (b"R", b"T", b"r", b"t"):
+        frame = frame[:-2]
+    h = frame.find(b"#")
+    if h not in (3, 8) or b" " in frame or not _is_hex(frame[:h]):
+        return None
+    data = frame[h + 1 :]
+    fd = data[:1] == b"#"
+    hexdata = data[2:] if fd else data
+    if fd and not (len(data) >= 2 and data[1] in _HEX_BYTES):
+        return None
+    if len(hexdata) % 2 or len(hexdata) > (128 if fd else 16) or not _is_hex(hexdata):
+        return None
+    id_at = o2 + 1
+    data_at = id_at + h + (3 if fd else 1)
+    kinds = bytearray(b"F" * width)
+    kinds[1:dot] = b"D" * (dot - 1)
+    kinds[dot + 1 : close] = b"D" * 6
+    kinds[id_at : id_at + h] = b"H" * h
+    if fd:
+        kinds[data_at - 1] = ord("H")  # the flags digit
+    kinds[data_at : data_at + len(hexdata)] = b"H" * len(hexdata)
+    return _Template(
+        width,
+        line,
+        bytes(kinds),
+        dot - 1,
+        dot,
+        id_at,
+        h == 8,
+        fd,
+        data_at,
+        len(hexdata),
+        chan.decode("ascii"),
+    )
+
+
+def _is_hex(b: bytes) -> bool:
+    """Every byte a hex digit (true of no bytes)."""
+    return all(c in _HEX_BYTES for c in b)
+
+
+_HEX_BYTES = frozenset(b"0123456789abcdefABCDEF")
+_K = 0x0101010101010101
+_M64 = (1 << 64) - 1
+
+
+def _u(v: int) -> np.uint64:
+    return np.uint64(v & _M64)
+
+
+def _between(x: npt.NDArray[np.uint64], m: int, n: int) -> npt.NDArray[np.uint64]:
+    """Per byte: the high bit set where m < byte < n; never for a byte ≥ 0x80
+    (Bit Twiddling Hacks, "determine if a word has a byte between m and n")."""
+    t = x & _u(_K * 127)
+    return ((_u(_K * (127 + n)) - t) & ~x & (t + _u(_K * (127 - m)))) & _u(_K * 128)
+
+
+def _word_errors(v: npt.NDArray[np.uint64], tpl: _Template, j: int) -> Any:
+    """Per line, nonzero where word ``j`` (bytes 8j…8j+7) breaks the template."""
+    lo, hi = 8 * j, min(8 * j + 8, tpl.width)
+    fixed = want = digit = hexd = 0
+    for i in range(lo, hi):
+        k, sh = tpl.kinds[i], 8 * (i - lo)
+        if k == 70:  # F
+            fixed |= 0xFF << sh
+            want |= tpl.line[i] << sh
+        elif k == 68:  # D
+            digit |= 0x80 << sh
+        else:
+            hexd |= 0x80 << sh
+    err: Any = (v ^ _u(want)) & _u(fixed) if fixed else None
+    if digit or hexd:
+        isdig = _between(v, 0x2F, 0x3A)
+        bad = _u(digit) & ~isdig if digit else None
+        if hexd:
+            ishex = isdig | _between(v | _u(_K * 0x20), 0x60, 0x67)
+            bh = _u(hexd) & ~ishex
+            bad = bh if bad is None else bad | bh
+        err = bad if err is None else err | bad
+    return err
+
+
+def _at(words: list[npt.NDArray[np.uint64]], off: int) -> npt.NDArray[np.uint64]:
+    """The 8 bytes of each line from byte ``off`` (a funnel shift of two words)."""
+    j, r = divmod(off, 8)
+    if r == 0:
+        return words[j]
+    x = words[j] >> _u(8 * r)
+    if j + 1 < len(words):
+        x = x | (words[j + 1] << _u(64 - 8 * r))
+    return x
+
+
+def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> I64:
+    """The ``k`` (≤ 8) decimal digits from byte ``off`` as a number (SWAR: three
+    multiplies for eight digits, the simdjson method)."""
+    sh = _u(8 * (8 - k))
+    v = (_at(words, off) << sh) - (_u(0x3030303030303030) << sh)
+    v = v * _u(10) + (v >> _u(8))
+    v = (
+        ((v & _u(0x000000FF000000FF)) * _u(100 + (1000000 << 32)))
+        + (((v >> _u(16)) & _u(0x000000FF000000FF)) * _u(1 + (10000 << 32)))
+    ) >> _u(32)
+    return (v & _u(0xFFFFFFFF)).astype(np.int64)
+
+
+def _nibbles(x: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """Each hex digit byte → its value (0…15) in the same byte."""
+    return (x & _u(_K * 0x0F)) + ((x >> _u(6)) & _u(_K)) * _u(9)
+
+
+def _hex_bytes(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> npt.NDArray[np.uint64]:
+    """The ``k`` (≤ 8, even) hex digits from byte ``off`` as ``k/2`` bytes, in order,
+    packed little-endian."""
+    x = _at(words, off)
+    if k < 8:
+        x = x & _u((1 << (8 * k)) - 1)
+    nib = _nibbles(x)
+    b = ((nib << _u(4)) | (nib >> _u(8))) & _u(0x00FF00FF00FF00FF)
+    b = (b | (b >> _u(8))) & _u(0x0000FFFF0000FFFF)
+    return (b | (b >> _u(16))) & _u(0xFFFFFFFF)
+
+
+def _parse_template(
+    aligned: npt.NDArray[np.uint64], st: I64, tpl: _Template, channel: str | None
+) -> tuple[BoolA, BoolA, ParsedChunk]:
+    """The lines at ``st`` that fit ``tpl``, exactly as the reference parses them.
+
+    Returns (fits: the line has the template's shape, good: of those, the ones the
+    reference accepts — the others are malformed, for it to report —, the parsed good
+    lines).  Each line is read as 8-byte words from its first byte (aligned gathers,
+    joined by a shift of the line's offset in its first word) and checked against the
+    template word by word with SWAR arithmetic; fields are cut out of the words with
+    funnel shifts.
+    """
+    nw = (tpl.width + 7) // 8
+    k0 = st >> 3
+    right = (st & 7).astype(np.uint64) << _u(3)
+    left = _u(64) - right  # a shift by 64 gives 0 in numpy
+    upto = [aligned[k0 + i] for i in range(nw + 1)]
+    words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
+    err: Any = None
+    for j in range(nw):
+        e = _word_errors(words[j], tpl, j)
+        if e is not None:
+            err = e if err is None else err | e
+    fits = np.ones(st.shape[0], bool) if err is None else np.asarray(err == _u(0))
+    if not fits.all():
+        words = [w[fits] for w in words]
+    m = words[0].shape[0]
+    # timestamp: exact integer µs, then the float rounding the reference does
+    k = tpl.secs
+    if k > 8:
+        secs = _digits(words, 1, k - 8) * 100_000_000 + _digits(words, k - 7, 8)
+    else:
+        secs = _digits(words, 1, k)
+    t_us, good = contract_us(secs * 1_000_000 + _digits(words, tpl.dot + 1, 6))
+    if tpl.extended:
+        b = _hex_bytes(words, tpl.id_at, 8).astype(np.uint32)
+        can_id = b.byteswap().astype(np.int64)
+        good &= ~((can_id > CAN_EFF_MASK) & ((can_id & CAN_ERR_FLAG) == 0))  # bits 30-31
+        if tpl.fd:  # an error frame carries classic data only
+            good &= (can_id & CAN_ERR_FLAG) == 0
+    else:
+        nib = _nibbles(_at(words, tpl.id_at) & _u(0xFFFFFF))
+        can_id = (
+            ((nib & _u(0xF)) << _u(8)) | ((nib >> _u(4)) & _u(0xF0)) | ((nib >> _u(16)) & _u(0xF))
+        ).astype(np.int64)
+        good &= can_id <= 0x7FF
+    nbytes = tpl.data_chars // 2
+    if tpl.fd:
+        data = np.zeros((m, 64), np.uint8)
+        for j in range(0, tpl.data_chars, 8):
+            b4 = _hex_bytes(words, tpl.data_at + j, min(8, tpl.data_chars - j))
+            cols = min(4, nbytes - j // 2)
+            data[:, j // 2 : j // 2 + cols] = (
+                b4.astype("<u4").view(np.uint8).reshape(m, 4)[:, :cols]
+            )
+        dlc = int(_FD_LEN[nbytes])
+    else:
+        pay = np.zeros(m, np.uint64)
+        if nbytes:
+            pay = _hex_bytes(words, tpl.data_at, min(tpl.data_chars, 8))
+            if tpl.data_chars > 8:
+                pay = pay | (_hex_bytes(words, tpl.data_at + 8, tpl.data_chars - 8) << _u(32))
+        data = pay.astype("<u8").view(np.uint8).reshape(m, 8)
+        dlc = nbytes
+    on = channel is None or channel_key(tpl.channel) == channel_key(channel)
+    idx = np.flatnonzero(good)
+    whole = idx.shape[0] == m
+    pc = ParsedChunk(
+        line_index=idx,
+        t_us=t_us if whole else t_us[idx],
+        can_id=can_id if whole else can_id[idx],
+        extended=np.full(idx.shape[0], tpl.extended),
+        remote=np.zeros(idx.shape[0], bool),
+        fd=np.full(idx.shape[0], tpl.fd),
+        dlc=np.full(idx.shape[0], dlc, np.int64),
+        data=data if whole else data[idx],
+        channel_ok=np.full(idx.shape[0], on),
+        slow_lines=np.empty(0, np.int64),
+        nlines=m,
+        starts=st,
+        ends=st,
+    )
+    return fits, good, pc
 
 
 def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64) -> ParsedChunk:
@@ -592,9 +849,8 @@ def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64)
 
     def cat(name: str) -> Any:
         if name == "data":
-            arr = _cat_data([pc.data for _, pc in parts])
-        else:
-            arr = np.concatenate([getattr(pc, name) for _, pc in parts])
+            return _cat_data([pc.data for _, pc in parts], order)
+        arr = np.concatenate([getattr(pc, name) for _, pc in parts])
         return arr if order is None else arr[order]
 
     slow = np.concatenate([sub[pc.slow_lines] for sub, pc in parts])
@@ -616,233 +872,17 @@ def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64)
     )
 
 
-def _cat_data(parts: list[U8]) -> U8:
-    """Payload arrays one after the other, as wide as the widest (8, or 64 with FD)."""
+def _cat_data(parts: list[U8], order: I64 | None = None) -> U8:
+    """Payload arrays one after the other, as wide as the widest (8, or 64 with FD),
+    then rows in ``order`` (gathered as 8-byte words: 2-D byte gathers are slow)."""
     width = max(p.shape[1] for p in parts)
-    return np.concatenate([p if p.shape[1] == width else _widen(p, width) for p in parts])
+    d = np.concatenate([p if p.shape[1] == width else _widen(p, width) for p in parts])
+    if order is None:
+        return d
+    return d.view("<u8")[order].view(np.uint8).reshape(order.shape[0], width)
 
 
 def _widen(d: U8, width: int) -> U8:
     out = np.zeros((d.shape[0], width), np.uint8)
     out[:, : d.shape[1]] = d
     return out
-
-
-_K = 0x0101010101010101
-
-
-def _u(v: int) -> np.uint64:
-    return np.uint64(v & 0xFFFFFFFFFFFFFFFF)
-
-
-def _load8(padded: U8) -> npt.NDArray[np.uint64]:
-    """A zero-copy view: element i is the 8 bytes starting at byte i, little-endian."""
-    return np.ndarray(
-        shape=(padded.shape[0] - 7,), dtype="<u8", buffer=padded, offset=0, strides=(1,)
-    )
-
-
-def _swar_digits(v: npt.NDArray[np.uint64], k: int) -> tuple[I64, BoolA]:
-    """The last ``k`` (≤ 8) characters of each 8-byte load as a decimal number.
-
-    SWAR: all eight digits are checked and combined with three multiplies (the
-    simdjson method); the leading 8 − k bytes are replaced by '0' first.
-    """
-    if k < 8:
-        low = _u((1 << (8 * (8 - k))) - 1)
-        v = (v & ~low) | (_u(0x3030303030303030) & low)
-    ok = (
-        (v & _u(0xF0F0F0F0F0F0F0F0))
-        | (((v + _u(0x0606060606060606)) & _u(0xF0F0F0F0F0F0F0F0)) >> _u(4))
-    ) == _u(0x3333333333333333)
-    v = v - _u(0x3030303030303030)
-    v = v * _u(10) + (v >> _u(8))
-    v = (
-        ((v & _u(0x000000FF000000FF)) * _u(100 + (1000000 << 32)))
-        + (((v >> _u(16)) & _u(0x000000FF000000FF)) * _u(1 + (10000 << 32)))
-    ) >> _u(32)
-    return (v & _u(0xFFFFFFFF)).astype(np.int64), np.asarray(ok, dtype=bool)
-
-
-def _between(x: npt.NDArray[np.uint64], m: int, n: int) -> npt.NDArray[np.uint64]:
-    """Per byte (all < 0x80): the high bit set where m < byte < n (Bit Twiddling Hacks)."""
-    t = x & _u(_K * 127)
-    return ((_u(_K * (127 + n)) - t) & ~x & (t + _u(_K * (127 - m)))) & _u(_K * 128)
-
-
-def _swar_hex(v: npt.NDArray[np.uint64], k: int) -> tuple[npt.NDArray[np.uint64], BoolA]:
-    """The first ``k`` (≤ 8, even) characters of each load as ``k/2`` bytes, LE packed.
-
-    Characters past ``k`` are replaced by '0'.  Returns (bytes as uint64, valid).
-    """
-    if k < 8:
-        keep = _u((1 << (8 * k)) - 1)
-        v = (v & keep) | (_u(0x3030303030303030) & ~keep)
-    ascii7 = (v & _u(_K * 128)) == _u(0)
-    d = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
-    ok = ascii7 & (d == _u(_K * 128))
-    nib = (v & _u(_K * 0x0F)) + ((v >> _u(6)) & _u(_K)) * _u(9)
-    b = ((nib << _u(4)) | (nib >> _u(8))) & _u(0x00FF00FF00FF00FF)
-    b = (b | (b >> _u(8))) & _u(0x0000FFFF0000FFFF)
-    b = (b | (b >> _u(16))) & _u(0xFFFFFFFF)
-    return b, np.asarray(ok, dtype=bool)
-
-
-def _swar_hex_id(v: npt.NDArray[np.uint64], k: int) -> tuple[I64, BoolA]:
-    """The last ``k`` (3 or 8) characters of each load as a hex number."""
-    if k < 8:
-        low = _u((1 << (8 * (8 - k))) - 1)
-        v = (v & ~low) | (_u(0x3030303030303030) & low)
-    ascii7 = (v & _u(_K * 128)) == _u(0)
-    d = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
-    ok = ascii7 & (d == _u(_K * 128))
-    nib = (v & _u(_K * 0x0F)) + ((v >> _u(6)) & _u(_K)) * _u(9)
-    val = np.zeros(v.shape[0], np.uint64)
-    for i in range(8 - k, 8):
-        val = (val << _u(4)) | ((nib >> _u(8 * i)) & _u(0xF))
-    return val.astype(np.int64), np.asarray(ok, dtype=bool)
-
-
-def _parse_layout(a: U8, st: I64, en: I64, o1: int, o2: int, channel: str | None) -> ParsedChunk:
-    """Decode lines whose prefix layout (o1, o2) is verified; see :func:`parse_chunk`.
-
-    Each field is read as 8-byte words at its offset in every line (one unaligned gather
-    per word) and converted with SWAR arithmetic, so the work is a few vector operations
-    per field, independent of the line length.  Lines are grouped by frame shape
-    (standard or extended ID, payload length) so that offsets are fixed within a group.
-    """
-    m = st.shape[0]
-    # 8 bytes of front padding let a field's last-8-bytes load start before the buffer
-    padded = np.concatenate((np.zeros(8, np.uint8), a, np.zeros(32, np.uint8)))
-    w8 = _load8(padded)
-    last = padded.shape[0] - 1
-    st0 = st
-    st = st + 8
-    en = en + 8
-    # timestamp: (o1 − 9) digits of seconds, '.', 6 digits of µs → exact integer µs
-    nsec = o1 - 9
-    good = np.full(m, 1 <= nsec <= 12)  # µs below 1e18: no int64 overflow
-    dot = st + o1 - 8
-    if nsec > 8:
-        hi, ok_h = _swar_digits(w8[dot - 16], nsec - 8)
-        lo, ok_l = _swar_digits(w8[dot - 8], 8)
-        secs = hi * 100_000_000 + lo
-        good &= ok_h & ok_l
-    else:
-        secs, ok_s = _swar_digits(w8[dot - 8], max(nsec, 1))
-        good &= ok_s
-    usec, ok_u = _swar_digits(w8[st + o1 - 9], 6)
-    t_us, ok_t = contract_us(secs * 1_000_000 + usec)
-    good &= ok_u & ok_t
-    # frame shape
-    std = padded[st + o2 + 4] == HASH
-    ext = (padded[st + o2 + 9] == HASH) & ~std
-    good &= std | ext
-    lastc = padded[np.maximum(en - 1, 0)]
-    dirsuf = (padded[np.maximum(en - 2, 0)] == SP) & (
-        (lastc == ord("R")) | (lastc == ord("T")) | (lastc == ord("r")) | (lastc == ord("t"))
-    )
-    fe = np.where(dirsuf, en - 2, en)
-    p = st + np.where(ext, o2 + 10, o2 + 5)  # absolute offset of the first payload char
-    dl = fe - p
-    good &= (dl >= 0) & (dl <= 130)
-    can_id = np.zeros(m, np.int64)
-    remote = np.zeros(m, bool)
-    fd = np.zeros(m, bool)
-    dlc = np.zeros(m, np.int64)
-    payload = np.zeros(m, np.uint64)
-    wide: U8 | None = None  # (m, 64) payloads, once a CAN FD line is seen
-    key = np.where(good, ext * 1024 + np.clip(dl, 0, 1000), -1)
-    present = np.flatnonzero(np.bincount(key + 1)) - 1
-    for k in present.tolist():
-        if k < 0:
-            continue
-        whole = bool(key[0] == k) and bool((key == k).all())
-        r = np.arange(m) if whole else np.flatnonzero(key == k)
-        is_ext = k >= 1024
-        d = k % 1024
-        sr = st[r]
-        pr = p[r]
-        if is_ext:
-            ids, ok = _swar_hex_id(w8[sr + o2 + 1], 8)
-        else:
-            ids, ok = _swar_hex_id(w8[sr + o2 + 4 - 8], 3)
-            ok &= ids <= 0x7FF
-        c0 = padded[pr] if d else np.zeros(r.shape[0], np.uint8)
-        is_fd = (c0 == HASH) if d else np.zeros(r.shape[0], bool)
-        is_r = (((c0 == ord("R")) | (c0 == ord("r"))) & ~is_fd) if d else np.zeros(r.shape[0], bool)
-        g_dlc = np.zeros(r.shape[0], np.int64)
-        if is_fd.any():  # CAN FD "##<flag><hex…>": up to 64 bytes, padded to an FD length
-            fdd = d - 2
-            if fdd < 0 or fdd % 2 or fdd > 128:
-                ok &= ~is_fd
-            else:
-                cols = pr[:, None] + 1 + np.arange(fdd + 1)
-                okf = (_HEXVAL[padded[np.minimum(cols, last)]] >= 0).all(axis=1)
-                ok &= ~is_fd | okf
-                g_dlc = np.where(is_fd, _FD_LEN[fdd // 2], g_dlc)
-                if wide is None:
-                    wide = np.zeros((m, 64), np.uint8)
-                rf = r[is_fd]
-                pf = pr[is_fd] + 2  # the first hex digit
-                for j in range(0, fdd, 8):  # 4 bytes per 8-byte load
-                    b, _ = _swar_hex(w8[pf + j], min(8, fdd - j))
-                    wide[rf, j // 2 : j // 2 + 4] = b.astype("<u4").view(np.uint8).reshape(-1, 4)
-        if is_r.any():  # remote: "R" or "R<digit 0..8>"
-            if d == 1:
-                rd = np.zeros(r.shape[0], np.int64)
-            elif d == 2:
-                rd = padded[pr + 1].astype(np.int64) - 48
-                ok &= ~is_r | ((rd >= 0) & (rd <= 8))
-            else:
-                rd = np.zeros(r.shape[0], np.int64)
-                ok &= ~is_r
-            g_dlc = np.where(is_r, rd, g_dlc)
-        plain = ~is_fd & ~is_r
-        if plain.any():
-            if d % 2 or d > 16:
-                ok &= ~plain
-            elif d:
-                lo_b, ok1 = _swar_hex(w8[pr], min(d, 8))
-                pay = lo_b
-                okd = ok1
-                if d > 8:
-                    hi_b, ok2 = _swar_hex(w8[pr + 8], d - 8)
-                    pay = lo_b | (hi_b << _u(32))
-                    okd = okd & ok2
-                ok &= ~plain | okd
-                payload[r] = np.where(plain, pay, _u(0))
-            g_dlc = np.where(plain, d // 2, g_dlc)
-        if is_ext:  # an error frame carries classic data only: FD or remote is malformed
-            ok &= ~(((ids & CAN_ERR_FLAG) != 0) & (is_fd | is_r))
-            ok &= ~((ids > CAN_EFF_MASK) & ((ids & CAN_ERR_FLAG) == 0))  # bits 30-31
-        can_id[r] = ids
-        remote[r] = is_r
-        fd[r] = is_fd
-        dlc[r] = g_dlc
-        good[r] &= ok
-    if channel is None:
-        channel_ok = np.ones(m, bool)
-    else:
-        channel_ok = _channel_ok(padded[st[:, None] + o1 + 1 + np.arange(o2 - o1 - 1)], channel)
-    idx = np.flatnonzero(good)
-    data = payload[idx].astype("<u8").view(np.uint8).reshape(-1, 8)
-    if wide is not None:  # FD rows have no classic payload, classic rows no wide one
-        data8 = data
-        data = wide[idx]
-        data[:, :8] |= data8
-    return ParsedChunk(
-        line_index=idx,
-        t_us=t_us[idx],
-        can_id=can_id[idx],
-        extended=ext[idx],
-        remote=remote[idx],
-        fd=fd[idx],
-        dlc=dlc[idx],
-        data=data,
-        channel_ok=channel_ok[idx],
-        slow_lines=np.flatnonzero(~good),
-        nlines=m,
-        starts=st0,
-        ends=en - 8,
-    )

@@ -76,6 +76,25 @@ def _load_orjson() -> Any:
 
 
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
+
+
+@cache
+def keep_freed_memory() -> bool:
+    """Tell glibc's malloc to keep freed blocks up to 32 MiB in the heap, not in fresh
+    mappings each time: the fast path's temporaries are a few hundred kB each, and
+    mapping and faulting them in anew cost 15 % of its time (bench/bench_replay.py).
+    Peak memory is unchanged, as the blocks are reused.  A no-op where malloc is not
+    glibc's; once per process."""
+    import ctypes  # numpy has imported it already
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(mallopt(m_mmap_threshold, 32 << 20)) and bool(
+        mallopt(m_trim_threshold, 64 << 20)
+    )
 PLOT_POINTS = 20_000
 MALFORMED_EXAMPLES = 5  # malformed lines kept for the summary; the rest are only counted
 
@@ -409,6 +428,7 @@ class Replayer:
 
     # --------------------------------------------------------------- fast path
     def replay_fast(self, path: Path) -> None:
+        keep_freed_memory()
         self.ingest.odometry.new_baseline()
         fmt, compressed = log_format(path)
         assert fmt == ".log"
@@ -443,19 +463,18 @@ class Replayer:
         if self._classifier is None:
             self._classifier = ArrayClassifier(self.codec)
         pc = parse_chunk(buf, self.opts.log_channel)
-        keep = pc.channel_ok
-        li = pc.line_index[keep]
-        t = pc.t_us[keep]
-        dlc = pc.dlc[keep]
-        data = pc.data[keep]
-        cid = pc.can_id[keep]
-        ext = pc.extended[keep]
-        fd = pc.fd[keep]
-        c = self._classifier(cid, ext, pc.remote[keep], fd, dlc, data)
+        li, t, dlc, data = pc.line_index, pc.t_us, pc.dlc, pc.data
+        cid, ext, fd, remote = pc.can_id, pc.extended, pc.fd, pc.remote
+        if self._want is not None and not pc.channel_ok.all():
+            keep = pc.channel_ok
+            li, t, dlc, data = li[keep], t[keep], dlc[keep], data[keep]
+            cid, ext, fd, remote = cid[keep], ext[keep], fd[keep], remote[keep]
+        c = self._classifier(cid, ext, remote, fd, dlc, data)
         cls, is_fb = c.cls, c.is_fb
         idm = cid & 0x1FFFFFFF
         unknown = cls == CODE[FrameClass.UNKNOWN_ID]
-        if unknown.any():  # for the hint, should the log hold no feedback at all
+        # for the hint, should nothing be integrated (once something is, there is none)
+        if self.sink.count == 0 and unknown.any():
             pairs, counts = np.unique(
                 idm[unknown] * 2 + ext[unknown], return_counts=True
             )  # few distinct IDs per block
