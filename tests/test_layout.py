@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import cantools
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.codec.layout import FastDecoder, FastEncoder, raw_range
+from candrive.codec.layout import FastDecoder, FastEncoder, raw_range, take_rows
 from candrive.codec.roles import load_codec, message_def
 from candrive.configfile import load_config
 from tests.conftest import ROOT
@@ -183,3 +184,13 @@ def test_fd_payloads_decode_as_cantools_one_by_one_and_in_arrays(m: Any, data: A
     packed = FastEncoder(md).pack(raws)
     assert packed == m.encode(raws, scaling=False, strict=False)
     assert dict(zip(dec.names, dec.raw(packed), strict=True)) == raws
+
+
+def test_take_rows_is_fancy_indexing() -> None:
+    rng = np.random.default_rng(4)
+    for width in (8, 16, 64, 12):
+        data = rng.integers(0, 256, (300, width), dtype=np.uint8)
+        rows = rng.integers(0, 300, 123)
+        assert np.array_equal(take_rows(data, rows), data[rows])
+        assert np.array_equal(take_rows(data[::2], rows // 2), data[::2][rows // 2])
+    assert take_rows(np.zeros((0, 8), np.uint8), np.zeros(0, np.int64)).shape == (0, 8)

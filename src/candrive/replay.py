@@ -92,9 +92,9 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     m_trim_threshold, m_mmap_threshold = -1, -3
-    return bool(mallopt(m_mmap_threshold, 32 << 20)) and bool(
-        mallopt(m_trim_threshold, 64 << 20)
-    )
+    return bool(mallopt(m_mmap_threshold, 32 << 20)) and bool(mallopt(m_trim_threshold, 64 << 20))
+
+
 PLOT_POINTS = 20_000
 MALFORMED_EXAMPLES = 5  # malformed lines kept for the summary; the rest are only counted
 

@@ -29,7 +29,14 @@ from candrive.codec.classify import (
     IdTable,
     class_codes,
 )
-from candrive.codec.layout import FastDecoder, FastEncoder, MessageDef, RawValue, raw_range
+from candrive.codec.layout import (
+    FastDecoder,
+    FastEncoder,
+    MessageDef,
+    RawValue,
+    raw_range,
+    take_rows,
+)
 from candrive.codec.rolemap import Role, RoleMap
 from candrive.config import Config
 from candrive.errors import ConfigError
@@ -224,7 +231,7 @@ class Codec:
             key_fb |= rows
             fid[rows] = f
         fb_rows = np.flatnonzero(undecided & key_fb)
-        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], data[fb_rows])
+        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], take_rows(data, fb_rows))
         codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
         if bad.any():
             keep = ~bad

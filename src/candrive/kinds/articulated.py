@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from candrive.codec.layout import FastDecoder
+from candrive.codec.layout import FastDecoder, take_rows
 from candrive.config import Config
 from candrive.control.articulated import ArticulatedParams, PathFollower
 from candrive.frames import FrameClass
@@ -227,7 +227,7 @@ class Articulated(RobotKind):
         p1 = np.full(n, np.nan)
         bad = np.zeros(n, bool)
         rows = ident == self._msg.frame_id
-        raws = self._dec.raw_batch(data8[rows])
+        raws = self._dec.raw_batch(take_rows(data8, rows))
         sp = raws[0].astype(np.float64)
         p0[rows] = sp
         bad_s = ~np.isfinite(sp)
@@ -235,7 +235,7 @@ class Articulated(RobotKind):
             bad_s |= self._dec.not_valid_batch(raws)  # J1939 reserved, error, not available
         bad[rows] = bad_s
         rows = ident == self._jmsg.frame_id
-        raws = self._jdec.raw_batch(data8[rows])
+        raws = self._jdec.raw_batch(take_rows(data8, rows))
         jr = self._jr
         phi = ((raws[0] * jr.signal.scale + jr.signal.offset) - jr.c) / jr.k
         p1[rows] = phi

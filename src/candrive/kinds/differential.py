@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from candrive.codec.layout import FastDecoder
+from candrive.codec.layout import FastDecoder, take_rows
 from candrive.config import Config
 from candrive.control.goto_pose import DiffParams, GotoPose
 from candrive.errors import ConfigError
@@ -198,7 +198,7 @@ class Differential(RobotKind):
         for side, msg in ((0, self._lm), (1, self._rm)):
             rows = ident == msg.frame_id
             dec = self.decoders[msg.frame_id]
-            raws = dec.raw_batch(data8[rows])
+            raws = dec.raw_batch(take_rows(data8, rows))
             (p1[rows],) = raws
             p0[rows] = side
             if dec.checks_valid:
