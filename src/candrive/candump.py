@@ -688,26 +688,22 @@ def _between(x: npt.NDArray[np.uint64], m: int, n: int) -> npt.NDArray[np.uint64
 
 
 def _word_errors(v: npt.NDArray[np.uint64], tpl: _Template, j: int) -> Any:
-    """Per line, nonzero where word ``j`` (bytes 8j…8j+7) breaks the template."""
+    """Per line, nonzero where word ``j`` (bytes 8j…8j+7) breaks the template in a
+    fixed byte or a hex digit (decimal digits are checked as they are read:
+    :func:`_digits`); None when the word has neither."""
     lo, hi = 8 * j, min(8 * j + 8, tpl.width)
-    fixed = want = digit = hexd = 0
+    fixed = want = hexd = 0
     for i in range(lo, hi):
         k, sh = tpl.kinds[i], 8 * (i - lo)
         if k == 70:  # F
             fixed |= 0xFF << sh
             want |= tpl.line[i] << sh
-        elif k == 68:  # D
-            digit |= 0x80 << sh
-        else:
+        elif k == 72:  # H
             hexd |= 0x80 << sh
     err: Any = (v ^ _u(want)) & _u(fixed) if fixed else None
-    if digit or hexd:
-        isdig = _between(v, 0x2F, 0x3A)
-        bad = _u(digit) & ~isdig if digit else None
-        if hexd:
-            ishex = isdig | _between(v | _u(_K * 0x20), 0x60, 0x67)
-            bh = _u(hexd) & ~ishex
-            bad = bh if bad is None else bad | bh
+    if hexd:
+        ishex = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
+        bad = _u(hexd) & ~ishex
         err = bad if err is None else err | bad
     return err
 
@@ -723,17 +719,25 @@ def _at(words: list[npt.NDArray[np.uint64]], off: int) -> npt.NDArray[np.uint64]
     return x
 
 
-def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> I64:
+def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> tuple[I64, Any]:
     """The ``k`` (≤ 8) decimal digits from byte ``off`` as a number (SWAR: three
-    multiplies for eight digits, the simdjson method)."""
+    multiplies for eight digits, the simdjson method), and per line nonzero where one
+    of them is no digit.
+
+    The field is shifted to the top bytes and '0' subtracted from each: a digit leaves
+    0…9, so adding 0x76 sets no high bit; any other byte sets the high bit of its
+    difference or of that sum.  Carries and borrows only leave an invalid byte, so the
+    lowest invalid byte is always flagged and a valid field never is.
+    """
     sh = _u(8 * (8 - k))
     v = (_at(words, off) << sh) - (_u(0x3030303030303030) << sh)
+    bad = ((v + (_u(0x7676767676767676) << sh)) | v) & (_u(_K * 0x80) << sh)
     v = v * _u(10) + (v >> _u(8))
     v = (
         ((v & _u(0x000000FF000000FF)) * _u(100 + (1000000 << 32)))
         + (((v >> _u(16)) & _u(0x000000FF000000FF)) * _u(1 + (10000 << 32)))
     ) >> _u(32)
-    return (v & _u(0xFFFFFFFF)).astype(np.int64)
+    return (v & _u(0xFFFFFFFF)).astype(np.int64), bad
 
 
 def _nibbles(x: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
@@ -783,10 +787,14 @@ def _parse_template(
     # timestamp: exact integer µs, then the float rounding the reference does
     k = tpl.secs
     if k > 8:
-        secs = _digits(words, 1, k - 8) * 100_000_000 + _digits(words, k - 7, 8)
+        (hi, bad_hi), (secs, bad) = _digits(words, 1, k - 8), _digits(words, k - 7, 8)
+        secs += hi * 100_000_000
+        bad |= bad_hi
     else:
-        secs = _digits(words, 1, k)
-    t_us, good = contract_us(secs * 1_000_000 + _digits(words, tpl.dot + 1, 6))
+        secs, bad = _digits(words, 1, k)
+    usec, bad_us = _digits(words, tpl.dot + 1, 6)
+    t_us, good = contract_us(secs * 1_000_000 + usec)
+    good &= (bad | bad_us) == _u(0)
     if tpl.extended:
         b = _hex_bytes(words, tpl.id_at, 8).astype(np.uint32)
         can_id = b.byteswap().astype(np.int64)

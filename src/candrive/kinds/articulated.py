@@ -12,17 +12,17 @@ import numpy.typing as npt
 
 from candrive.codec.layout import FastDecoder, take_rows
 from candrive.config import Config
-from candrive.control.articulated import ArticulatedParams, PathFollower
 from candrive.frames import FrameClass
 from candrive.kinds.base import Decoded, Handler, Imperfections, Raws, RobotKind, params_from_config
 from candrive.kinds.differential import _check_carries, _role_error
 from candrive.kinematics import Pose
 from candrive.odometry import ArticulatedGeometry, ArticulatedOdometry, BatchResult, Outcome
-from candrive.plant import ArticulatedPlant, ArticulatedPlantParams, articulated_plant_params
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the controller and the plant are imported where they are made
     from candrive.codec.codec import Codec
     from candrive.codec.rolemap import Role, RoleMap
+    from candrive.control.articulated import ArticulatedParams, PathFollower
+    from candrive.plant import ArticulatedPlant, ArticulatedPlantParams
 
 HALF_PI = 0.5 * math.pi
 
@@ -285,12 +285,16 @@ class Articulated(RobotKind):
 
     # ---------------------------------------------------------------- control
     def make_controller(self, cfg: Config) -> PathFollower:
+        from candrive.control.articulated import PathFollower
+
         return PathFollower(p=self.controller_params(cfg))
 
     @staticmethod
     def controller_params(cfg: Config) -> ArticulatedParams:
         """The controller's parameters: the config's ``control.*`` and ``robot.*`` keys of
         the same names (the tuning-only fields keep their defaults)."""
+        from candrive.control.articulated import ArticulatedParams
+
         return params_from_config(ArticulatedParams, cfg)
 
     def machine_command(
@@ -352,6 +356,8 @@ class Articulated(RobotKind):
 
     # ---------------------------------------------------------------- simulation
     def plant_params(self, cfg: Config, imp: Imperfections) -> ArticulatedPlantParams:
+        from candrive.plant import articulated_plant_params
+
         r = cfg.robot
         cycle = self.roles.feedback_cycle_s
         speed_s, joint_s = cycle, None
@@ -376,6 +382,8 @@ class Articulated(RobotKind):
         )
 
     def plant(self, params: Any, start: Pose) -> ArticulatedPlant:
+        from candrive.plant import ArticulatedPlant
+
         return ArticulatedPlant(params, pose=start)
 
     def plant_frames(self, peer: Any, values: Any) -> list[Any]:

@@ -13,17 +13,17 @@ import numpy.typing as npt
 
 from candrive.codec.layout import FastDecoder, take_rows
 from candrive.config import Config
-from candrive.control.goto_pose import DiffParams, GotoPose
 from candrive.errors import ConfigError
 from candrive.frames import FrameClass
 from candrive.kinds.base import Decoded, Handler, Imperfections, Raws, RobotKind, params_from_config
 from candrive.kinematics import Pose
 from candrive.odometry import BatchResult, DiffGeometry, DiffOdometry, Outcome
-from candrive.plant import DiffPlant, DiffPlantParams, diff_plant_params
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the controller and the plant are imported where they are made
     from candrive.codec.codec import Codec
     from candrive.codec.rolemap import Role, RoleMap
+    from candrive.control.goto_pose import DiffParams, GotoPose
+    from candrive.plant import DiffPlant, DiffPlantParams
 
 
 def _role_error(cfg: Config, role: str, what: str) -> ConfigError:
@@ -255,6 +255,8 @@ class Differential(RobotKind):
 
     # ---------------------------------------------------------------- control
     def make_controller(self, cfg: Config) -> GotoPose:
+        from candrive.control.goto_pose import GotoPose
+
         return GotoPose(p=self.controller_params(cfg))
 
     @staticmethod
@@ -263,6 +265,8 @@ class Differential(RobotKind):
         the same names (the tuning-only fields keep their defaults)."""
         r = cfg.robot
         s_l, s_r = r.steps_m
+        from candrive.control.goto_pose import DiffParams
+
         # the drive turns m/s into counts/s by the nominal step: a wheel whose true step
         # differs (calibration) gets its speed scaled so that it travels what was meant
         return dataclasses.replace(
@@ -306,6 +310,8 @@ class Differential(RobotKind):
 
     # ---------------------------------------------------------------- simulation
     def plant_params(self, cfg: Config, imp: Imperfections) -> DiffPlantParams:
+        from candrive.plant import diff_plant_params
+
         return diff_plant_params(
             cfg.robot,
             meters_per_count_left=cfg.robot.meters_per_count_left,
@@ -328,6 +334,8 @@ class Differential(RobotKind):
         )
 
     def plant(self, params: Any, start: Pose) -> DiffPlant:
+        from candrive.plant import DiffPlant
+
         return DiffPlant(params, pose=start)
 
     def plant_frames(self, peer: Any, values: Any) -> list[Any]:
