@@ -97,9 +97,13 @@ class FirstClass:
 def class_codes(f: Facts) -> npt.NDArray[np.int8]:
     """:func:`first_class` over arrays: one class code (index into :data:`CLASSES`) per
     row, :data:`DECODE` where the payload decides."""
-    conds = [np.asarray(test(f), dtype=bool) for _, test in ORDER]
-    codes = [CODE[cls] for cls, _ in ORDER]
-    return np.select(conds, codes, DECODE).astype(np.int8)
+    n = np.shape(f.role)
+    out = np.full(n, DECODE, np.int8)
+    # the last test first, so that each earlier one overwrites it: the first true wins,
+    # as np.select would have it, at a third of its cost
+    for cls, test in reversed(ORDER):
+        np.putmask(out, np.broadcast_to(np.asarray(test(f), dtype=bool), n), CODE[cls])
+    return out
 
 
 def _key(ident: int, extended: bool) -> int:

@@ -6,7 +6,8 @@ data (:mod:`candrive.codec.rolemap`), so it is written once as JSON and read bac
 whenever the same config, the same DBC files and the same candrive ask for it again.
 
 The key is a SHA-256 of the config as parsed, the name and bytes of every DBC file and
-the source of candrive itself, so any change to any of them misses.  A cache file that
+candrive's own source files (their names, sizes and modification times), so any change
+to any of them misses.  A cache file that
 cannot be read or decoded, for whatever reason, is a miss too: the DBC files are read
 again and the file rewritten.  Only the types of a role map are ever built from a
 cache file (no pickle).  Where the cache directory cannot be written, nothing is
@@ -66,12 +67,14 @@ def cached_roles(cfg: Config, build: Callable[[Config], RoleMap]) -> RoleMap:
 
 @functools.cache
 def _source_digest() -> str:
-    """SHA-256 of candrive's own source: a role map depends on the code that built it."""
+    """A digest of candrive's own source files (name, size and modification time of
+    each, reading them would cost more than the cache saves): a role map depends on the
+    code that built it."""
     h = hashlib.sha256(__version__.encode())
     root = Path(__file__).resolve().parent.parent
     for p in sorted(root.rglob("*.py")):
-        h.update(str(p.relative_to(root)).encode() + b"\0")
-        h.update(p.read_bytes())
+        st = p.stat()
+        h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
     return h.hexdigest()
 
 
