@@ -484,18 +484,40 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
 _MAX_LAYOUTS = 8
 
 
+@dataclass(slots=True)
+class ChunkParts:
+    """The lines of a chunk in parts, each of one template (or the general parser's):
+    every part's ``line_index`` is the chunk's line numbers, ascending within the part,
+    but parts interleave.  ``slow_lines``: the lines for the per-line parser."""
+
+    parts: list[ParsedChunk]
+    slow_lines: I64
+    nlines: int
+    starts: I64
+    ends: I64
+
+
 def parse_chunk(buf: bytes, channel: str | None = None) -> ParsedChunk:
     """Parse every line of ``buf`` (a block from :func:`read_chunks`) in bulk.
 
     Returns the lines decoded exactly as :func:`parse_candump_line` would, and the
     indices of all others (another layout, or malformed) in ``slow_lines``.  With
     ``channel``, ``channel_ok`` tells which lines are on it (see :func:`channel_key`).
+    :func:`parse_chunk_parts` is the same, its parts not merged in line order.
+    """
+    cp = parse_chunk_parts(buf, channel)
+    res = merge_parts(cp.parts, cp.nlines, cp.starts, cp.ends)
+    res.slow_lines = cp.slow_lines
+    return res
 
-    Most lines of a log share one prefix layout: ``(`` seconds ``.`` 6 digits ``)``, a
-    space, the channel, a space.  The parser learns that layout from one line, verifies
-    it for all lines with single-byte gathers, and decodes the verified lines from a
-    fixed-width window copied out per line.  Up to eight layouts (several channels) are
-    learnt; whatever is left goes through :func:`_parse_general`.
+
+def parse_chunk_parts(buf: bytes, channel: str | None = None) -> ChunkParts:
+    """:func:`parse_chunk` in parts.
+
+    Lines are grouped by width; each of the most common widths learns a template from
+    its first line (:func:`_template`) and parses every line that fits it
+    (:func:`_parse_template`), up to three templates per width.  The rest go through
+    :func:`_parse_general`.
     """
     a, starts, ends = split_lines(buf)
     n = starts.shape[0]
@@ -505,90 +527,68 @@ def parse_chunk(buf: bytes, channel: str | None = None) -> ParsedChunk:
         line = np.searchsorted(starts, odd, side="right") - 1
         inside = odd < ends[line]
         usable[line[inside]] = False
-    if n <= _MAX_BATCH:
-        return _parse_lines(a, starts, ends, usable, channel)
-    # many short lines: in batches, so that memory is bounded by the block's size
-    pieces = [
-        (
-            i,
-            _parse_lines(
-                a,
-                starts[i : i + _MAX_BATCH],
-                ends[i : i + _MAX_BATCH],
-                usable[i : i + _MAX_BATCH],
-                channel,
-            ),
-        )
-        for i in range(0, n, _MAX_BATCH)
-    ]
-    return ParsedChunk(
-        line_index=np.concatenate([pc.line_index + i for i, pc in pieces]),
-        t_us=np.concatenate([pc.t_us for _, pc in pieces]),
-        can_id=np.concatenate([pc.can_id for _, pc in pieces]),
-        extended=np.concatenate([pc.extended for _, pc in pieces]),
-        remote=np.concatenate([pc.remote for _, pc in pieces]),
-        fd=np.concatenate([pc.fd for _, pc in pieces]),
-        dlc=np.concatenate([pc.dlc for _, pc in pieces]),
-        data=_cat_data([pc.data for _, pc in pieces]),
-        channel_ok=np.concatenate([pc.channel_ok for _, pc in pieces]),
-        slow_lines=np.concatenate([pc.slow_lines + i for i, pc in pieces]),
-        nlines=n,
-        starts=starts,
-        ends=ends,
-    )
-
-
-_MAX_BATCH = 1 << 16  # lines parsed together
-
-
-def _parse_lines(a: U8, starts: I64, ends: I64, usable: BoolA, channel: str | None) -> ParsedChunk:
-    """:func:`parse_chunk` for one batch of lines (indices relative to the batch).
-
-    Lines are grouped by width; each of the most common widths learns a template from
-    its first line (:func:`_template`) and parses every line that fits it
-    (:func:`_parse_template`), up to three templates per width.  The rest go through
-    :func:`_parse_general`.
-    """
-    n = starts.shape[0]
-    parts: list[tuple[I64, ParsedChunk]] = []
-    slow_parts: list[I64] = [np.flatnonzero(~usable & (ends > starts))]
-    todo = np.flatnonzero(usable)
-    rest: list[I64] = []
-    if todo.shape[0]:
+    parts: list[ParsedChunk] = []
+    slow: list[I64] = [np.flatnonzero(~usable & (ends > starts))]
+    todo_all = np.flatnonzero(usable)
+    if todo_all.shape[0]:
         # the block as aligned little-endian words (gathers from them cost a fifth of
         # unaligned ones), with two words of zeros past its end
         padded = np.zeros(((a.shape[0] + 7) // 8 + 2) * 8, np.uint8)
         padded[: a.shape[0]] = a
         words = padded.view("<u8")
-        widths = ends[todo] - starts[todo]
-        counts = np.bincount(widths)
-        common = np.argsort(counts)[::-1][:_MAX_WIDTHS]
-        common = common[counts[common] > 0]
-        for width in common.tolist():
-            sel = todo if common.shape[0] == 1 else todo[widths == width]
-            for _ in range(3):
-                first = int(starts[sel[0]])
-                tpl = _template(bytes(a[first : first + width]))
-                if tpl is None:
-                    break
-                fits, good, pc = _parse_template(words, starts[sel], tpl, channel)
-                if pc.line_index.shape[0]:
-                    parts.append((sel[fits], pc))
-                slow_parts.append(sel[fits][~good])
-                sel = sel[~fits]
-                if sel.shape[0] == 0:
-                    break
-            rest.append(sel)
-        if common.shape[0] < counts.nonzero()[0].shape[0]:
-            rest.append(todo[~np.isin(widths, common)])
+        # many short lines: in batches, so that memory is bounded by the block's size
+        for i in range(0, todo_all.shape[0], _MAX_BATCH):
+            todo = todo_all[i : i + _MAX_BATCH]
+            _parse_lines(a, words, starts, ends, todo, channel, parts, slow)
+    return ChunkParts(parts, np.sort(np.concatenate(slow)), n, starts, ends)
+
+
+_MAX_BATCH = 1 << 16  # lines parsed together
+
+
+def _parse_lines(
+    a: U8,
+    words: npt.NDArray[np.uint64],
+    starts: I64,
+    ends: I64,
+    todo: I64,
+    channel: str | None,
+    parts: list[ParsedChunk],
+    slow: list[I64],
+) -> None:
+    """Parse the lines ``todo`` (usable ones, ascending) into ``parts`` and ``slow``."""
+    rest: list[I64] = []
+    widths = ends[todo] - starts[todo]
+    counts = np.bincount(widths)
+    common = np.argsort(counts)[::-1][:_MAX_WIDTHS]
+    common = common[counts[common] > 0]
+    for width in common.tolist():
+        sel = todo if common.shape[0] == 1 else todo[widths == width]
+        for _ in range(3):
+            first = int(starts[sel[0]])
+            tpl = _template(bytes(a[first : first + width]))
+            if tpl is None:
+                break
+            fits, good, pc = _parse_template(words, starts[sel], tpl, channel)
+            done = sel[fits]
+            if pc.line_index.shape[0]:
+                pc.line_index = done[pc.line_index]
+                parts.append(pc)
+            slow.append(done[~good])
+            sel = sel[~fits]
+            if sel.shape[0] == 0:
+                break
+        rest.append(sel)
+    if common.shape[0] < counts.nonzero()[0].shape[0]:
+        rest.append(todo[~np.isin(widths, common)])
     left = np.sort(np.concatenate(rest)) if rest else np.empty(0, np.int64)
     if left.shape[0]:
-        parts.append((left, _parse_general(a, starts[left], ends[left], channel)))
-    res = _merge(parts, n, starts, ends)
-    extra = np.concatenate(slow_parts)
-    if extra.shape[0]:
-        res.slow_lines = np.union1d(res.slow_lines, extra)
-    return res
+        pc = _parse_general(a, starts[left], ends[left], channel)
+        slow.append(left[pc.slow_lines])
+        pc.line_index = left[pc.line_index]
+        pc.slow_lines = np.empty(0, np.int64)
+        if pc.line_index.shape[0]:
+            parts.append(pc)
 
 
 _MAX_WIDTHS = 16  # line widths given a template per batch; lines of rarer widths: general
@@ -846,23 +846,21 @@ def _parse_template(
     return fits, good, pc
 
 
-def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64) -> ParsedChunk:
-    """Combine parsed subsets (their indices are relative to each subset) in line order."""
+def merge_parts(parts: list[ParsedChunk], n: int, starts: I64, ends: I64) -> ParsedChunk:
+    """Parts of a chunk (:class:`ChunkParts`) as one, in line order."""
     if not parts:
         e = np.empty(0, np.int64)
         b = np.empty(0, bool)
         return ParsedChunk(e, e, e, b, b, b, e, np.empty((0, 8), np.uint8), b, e, n, starts, ends)
-    line_index = np.concatenate([sub[pc.line_index] for sub, pc in parts])
+    line_index = np.concatenate([pc.line_index for pc in parts])
     order = np.argsort(line_index, kind="stable") if len(parts) > 1 else None
 
     def cat(name: str) -> Any:
         if name == "data":
-            return _cat_data([pc.data for _, pc in parts], order)
-        arr = np.concatenate([getattr(pc, name) for _, pc in parts])
+            return _cat_data([pc.data for pc in parts], order)
+        arr = np.concatenate([getattr(pc, name) for pc in parts])
         return arr if order is None else arr[order]
 
-    slow = np.concatenate([sub[pc.slow_lines] for sub, pc in parts])
-    slow.sort()
     return ParsedChunk(
         line_index=line_index if order is None else line_index[order],
         t_us=cat("t_us"),
@@ -873,7 +871,7 @@ def _merge(parts: list[tuple[I64, ParsedChunk]], n: int, starts: I64, ends: I64)
         dlc=cat("dlc"),
         data=cat("data"),
         channel_ok=cat("channel_ok"),
-        slow_lines=slow,
+        slow_lines=np.empty(0, np.int64),
         nlines=n,
         starts=starts,
         ends=ends,

@@ -33,7 +33,13 @@ from typing import IO, Any
 import numpy as np
 import numpy.typing as npt
 
-from candrive.candump import channel_key, parse_candump_line, parse_chunk, read_chunks
+from candrive.candump import (
+    ParsedChunk,
+    channel_key,
+    parse_candump_line,
+    parse_chunk_parts,
+    read_chunks,
+)
 from candrive.codec.classify import CLASSES, CODE
 from candrive.codec.codec import Codec
 from candrive.codec.roles import load_codec
@@ -75,6 +81,7 @@ def _load_orjson() -> Any:
     return orjson
 
 
+_NO_SLOW = (np.empty(0, np.int64), 0, np.empty(0, np.int64), np.empty(0, np.int64))
 CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
 
 
@@ -459,76 +466,92 @@ class Replayer:
 
     def _chunk(self, path: Path, buf: bytes, lineno0: int) -> int:
         """Parse → classify → interleave → ingest one block of whole lines; returns the
-        line count so far."""
+        line count so far.
+
+        Each part of the block (:func:`~candrive.candump.parse_chunk_parts`) is
+        classified on its own; only the feedback and the per-frame events are put back
+        in line order, the other frames are only counted.
+        """
         if self._classifier is None:
             self._classifier = ArrayClassifier(self.codec)
-        pc = parse_chunk(buf, self.opts.log_channel)
-        li, t, dlc, data = pc.line_index, pc.t_us, pc.dlc, pc.data
-        cid, ext, fd, remote = pc.can_id, pc.extended, pc.fd, pc.remote
-        if self._want is not None and not pc.channel_ok.all():
-            keep = pc.channel_ok
-            li, t, dlc, data = li[keep], t[keep], dlc[keep], data[keep]
-            cid, ext, fd, remote = cid[keep], ext[keep], fd[keep], remote[keep]
-        c = self._classifier(cid, ext, remote, fd, dlc, data)
-        cls, is_fb = c.cls, c.is_fb
-        idm = cid & 0x1FFFFFFF
-        unknown = cls == CODE[FrameClass.UNKNOWN_ID]
-        # for the hint, should nothing be integrated (once something is, there is none)
-        if self.sink.count == 0 and unknown.any():
-            pairs, counts = np.unique(
-                idm[unknown] * 2 + ext[unknown], return_counts=True
-            )  # few distinct IDs per block
-            for key, n in zip(pairs.tolist(), counts.tolist(), strict=True):
-                self.seen.add(key >> 1, bool(key & 1), n)
-        # command inputs (and slow lines) are per-frame events at their place in the stream
-        is_event = (cls < 0) & ~is_fb
-        # interleave: vector lines (by chunk line index) and slow lines, in line order
-        slow = pc.slow_lines
-        ev_lines = np.concatenate((li[is_event], slow))
-        ev_kind = np.concatenate((np.flatnonzero(is_event), -1 - np.arange(slow.shape[0])))
-        order = np.argsort(ev_lines, kind="stable")
-        ev_lines, ev_kind = ev_lines[order], ev_kind[order]
-        fb_pos = np.flatnonzero(is_fb)
-        fb_lines = li[fb_pos]
-        # feedback before each event, then the event (Python ints: this loop is per event)
-        cuts = [*np.searchsorted(fb_lines, ev_lines).tolist(), fb_pos.shape[0]]
-        kinds = ev_kind.tolist()
-        lines = ev_lines.tolist()
-        starts, ends = pc.starts, pc.ends
+        cp = parse_chunk_parts(buf, self.opts.log_channel)
+        counts = np.zeros(len(CLASSES), np.int64)
+        fb: list[tuple[Any, ...]] = []  # per part: lines, t, p0, p1 of its feedback
+        events: list[tuple[int, int, int]] = []  # (line, part, row) of command inputs
+        for k, pc in enumerate(cp.parts):
+            li, t, dlc, data = pc.line_index, pc.t_us, pc.dlc, pc.data
+            cid, ext, fd, remote = pc.can_id, pc.extended, pc.fd, pc.remote
+            if self._want is not None and not pc.channel_ok.all():
+                keep = pc.channel_ok
+                li, t, dlc, data = li[keep], t[keep], dlc[keep], data[keep]
+                cid, ext, fd, remote = cid[keep], ext[keep], fd[keep], remote[keep]
+                cp.parts[k] = pc = ParsedChunk(
+                    li, t, cid, ext, remote, fd, dlc, data, pc.channel_ok[keep], *_NO_SLOW
+                )
+            if li.shape[0] == 0:
+                continue
+            c = self._classifier(cid, ext, remote, fd, dlc, data)
+            cls, is_fb = c.cls, c.is_fb
+            # for the hint, should nothing be integrated (once something is, there is none)
+            if self.sink.count == 0:
+                unknown = cls == CODE[FrameClass.UNKNOWN_ID]
+                if unknown.any():
+                    idm = cid[unknown] & 0x1FFFFFFF
+                    pairs, n = np.unique(idm * 2 + ext[unknown], return_counts=True)
+                    for key, m in zip(pairs.tolist(), n.tolist(), strict=True):
+                        self.seen.add(key >> 1, bool(key & 1), m)
+            # command inputs are per-frame events at their place in the stream
+            is_event = (cls < 0) & ~is_fb
+            counts += np.bincount(cls[~is_fb & ~is_event], minlength=len(CLASSES))
+            if is_fb.any():
+                fb_pos = np.flatnonzero(is_fb)
+                fb.append((li[fb_pos], t[fb_pos], c.p0[fb_pos], c.p1[fb_pos]))
+            if is_event.any():
+                for row in np.flatnonzero(is_event).tolist():
+                    events.append((int(li[row]), k, row))
+        for ci, n_ in enumerate(counts.tolist()):
+            if n_:
+                self.ingest.frames.add(CLASSES[ci], n_)
+        # the feedback of all parts in line order
+        if len(fb) == 1:
+            fb_lines, fb_t, fb_p0, fb_p1 = fb[0]
+        elif fb:
+            fb_lines, fb_t, fb_p0, fb_p1 = (np.concatenate(col) for col in zip(*fb, strict=True))
+            order = np.argsort(fb_lines, kind="stable")
+            fb_lines, fb_t, fb_p0, fb_p1 = fb_lines[order], fb_t[order], fb_p0[order], fb_p1[order]
+        else:
+            fb_lines = fb_t = fb_p0 = fb_p1 = np.empty(0, np.int64)
+        # events (command inputs, slow lines) in line order, feedback before each
+        events.extend((i, -1, -1) for i in cp.slow_lines.tolist())
+        events.sort()
+        cuts = [*np.searchsorted(fb_lines, [e[0] for e in events]).tolist(), fb_lines.shape[0]]
         prev = 0
         for k, hi in enumerate(cuts):
             if hi > prev:
-                self._ingest_feedback(t, c.p0, c.p1, fb_pos[prev:hi])
+                self._ingest_feedback(fb_t[prev:hi], fb_p0[prev:hi], fb_p1[prev:hi])
                 prev = hi
-            if k == len(kinds):
+            if k == len(events):
                 break
-            j = kinds[k]
-            if j >= 0:
+            i, part, row = events[k]
+            if part >= 0:
+                pc = cp.parts[part]
                 frame = RawFrame(
-                    int(idm[j]), bytes(data[j, : dlc[j]]), bool(ext[j]), is_fd=bool(fd[j])
+                    int(pc.can_id[row]) & 0x1FFFFFFF,
+                    bytes(pc.data[row, : pc.dlc[row]]),
+                    bool(pc.extended[row]),
+                    is_fd=bool(pc.fd[row]),
                 )
-                self._feed_one(frame, int(t[j]))
+                self._feed_one(frame, int(pc.t_us[row]))
             else:
-                i = lines[k]
-                text = buf[starts[i] : ends[i]].decode("ascii", errors="replace")
+                text = buf[cp.starts[i] : cp.ends[i]].decode("ascii", errors="replace")
                 self._slow_line(path, text, lineno0 + i + 1)
-        # count the vector-classified, non-feedback, non-event lines
-        decided = ~is_fb & ~is_event
-        if np.any(decided):
-            for ci, n in enumerate(np.bincount(cls[decided], minlength=len(CLASSES)).tolist()):
-                if n:
-                    self.ingest.frames.add(CLASSES[ci], n)
-        return lineno0 + pc.nlines
+        return lineno0 + cp.nlines
 
     def _ingest_feedback(
-        self,
-        t: npt.NDArray[np.int64],
-        p0: npt.NDArray[Any],
-        p1: npt.NDArray[Any],
-        seg: npt.NDArray[np.int64],
+        self, t: npt.NDArray[np.int64], p0: npt.NDArray[Any], p1: npt.NDArray[Any]
     ) -> None:
-        """Integrate one run of feedback frames (indices ``seg``) with the batch methods."""
-        res = self.ingest.feed_arrays(t[seg], p0[seg], p1[seg])[0]
+        """Integrate one run of feedback frames with the batch methods."""
+        res = self.ingest.feed_arrays(t, p0, p1)[0]
         self.sink.rows(res.t_us, res.x, res.y, res.theta)
 
     def _slow_line(self, path: Path, text: str, lineno: int) -> None:
