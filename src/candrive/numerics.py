@@ -52,21 +52,31 @@ def compensated_cumsum(acc: NeumaierSum, increments: npt.ArrayLike) -> FloatArra
     """
     inc = np.asarray(increments, dtype=np.float64)
     n = inc.shape[0]
-    out = np.empty(n, dtype=np.float64)
     if n == 0:
-        return out
+        return np.empty(0, dtype=np.float64)
     nblocks = -(-n // _BLOCK)
-    padded = np.zeros(nblocks * _BLOCK, dtype=np.float64)
-    padded[:n] = inc
-    blocks = padded.reshape(nblocks, _BLOCK)
+    if n == nblocks * _BLOCK:
+        blocks = inc.reshape(nblocks, _BLOCK)
+    else:
+        padded = np.zeros(nblocks * _BLOCK, dtype=np.float64)
+        padded[:n] = inc
+        blocks = padded.reshape(nblocks, _BLOCK)
     within = np.cumsum(blocks, axis=1)
-    offsets = np.empty(nblocks, dtype=np.float64)
-    comps = np.empty(nblocks, dtype=np.float64)
-    totals = within[:, -1].tolist()
-    for i, tot in enumerate(totals):
-        offsets[i] = acc.s
-        comps[i] = acc.c
-        acc.add(tot)
-    rows = (offsets[:, None] + (within + comps[:, None])).reshape(-1)
-    out[:] = rows[:n]
-    return out
+    # NeumaierSum.add over the block totals, inlined (one Python loop per 256 values)
+    offsets: list[float] = []
+    comps: list[float] = []
+    s, c = acc.s, acc.c
+    for v in within[:, -1].tolist():
+        offsets.append(s)
+        comps.append(c)
+        t = s + v
+        if abs(s) >= abs(v):
+            c += (s - t) + v
+        else:
+            c += (v - t) + s
+        s = t
+    acc.s, acc.c = s, c
+    # offset + (within + compensation), in place
+    within += np.array(comps)[:, None]
+    within += np.array(offsets)[:, None]
+    return within.reshape(-1)[:n]

@@ -1,0 +1,57 @@
+"""Compensated summation: the batch running totals against exact prefix sums."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from candrive.numerics import NeumaierSum, compensated_cumsum
+
+
+def _exact_prefix(start: float, inc: list[float]) -> list[float]:
+    out, acc = [], [start]
+    for v in inc:
+        acc.append(v)
+        out.append(math.fsum(acc))
+    return out
+
+
+@settings(max_examples=60)
+@given(
+    st.floats(-1e7, 1e7),
+    st.lists(st.floats(-1.0, 1.0), max_size=700),
+    st.integers(1, 3),
+)
+def test_running_totals_are_within_a_few_ulps_of_the_exact_ones(
+    start: float, inc: list[float], calls: int
+) -> None:
+    """Far from zero too, and over several calls that carry the accumulator on."""
+    acc = NeumaierSum(start)
+    got: list[float] = []
+    cut = [len(inc) * k // calls for k in range(calls + 1)]
+    for a, b in itertools.pairwise(cut):
+        got.extend(compensated_cumsum(acc, inc[a:b]).tolist())
+    want = _exact_prefix(start, inc)
+    assert len(got) == len(want)
+    scale = sum(abs(v) for v in inc) + 1.0
+    for g, w in zip(got, want, strict=True):
+        assert abs(g - w) <= 8 * np.finfo(float).eps * scale + 2 * math.ulp(w)
+    assert abs(acc.value - (want[-1] if want else start)) <= 8 * np.finfo(float).eps * scale
+
+
+def test_a_long_sum_far_from_the_origin_loses_nothing() -> None:
+    """10⁶ increments at 10 km: naive summation drifts, this stays at the exact sum."""
+    rng = random.Random(2)
+    inc = [rng.uniform(-0.01, 0.01) for _ in range(1_000_000)]
+    acc = NeumaierSum(10_000.0)
+    got = compensated_cumsum(acc, inc)
+    exact = math.fsum([10_000.0, *inc])
+    assert abs(float(got[-1]) - exact) <= 4 * math.ulp(exact)
+    naive = np.cumsum(np.array([10_000.0, *inc]))[-1]
+    assert abs(naive - exact) > abs(float(got[-1]) - exact)
+    assert compensated_cumsum(acc, []).shape == (0,)
