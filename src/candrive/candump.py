@@ -522,7 +522,8 @@ def parse_chunk_parts(buf: bytes, channel: str | None = None) -> ChunkParts:
     a, starts, ends = split_lines(buf)
     n = starts.shape[0]
     usable = (ends > starts) & (ends - starts <= MAX_LINE_BYTES)
-    if any(c in buf for c in _ODD_WS_BYTES):  # memchr: rare, so test before the LUT
+    # control bytes beyond the line ends are rare: one count, then memchr, then the LUT
+    if np.count_nonzero(a < 32) > n and any(c in buf for c in _ODD_WS_BYTES):
         odd = np.flatnonzero(_ODD_WS[a])
         line = np.searchsorted(starts, odd, side="right") - 1
         inside = odd < ends[line]

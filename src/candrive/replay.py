@@ -330,7 +330,8 @@ class Classified:
 
     cls: npt.NDArray[np.int8]  # index into list(FrameClass); −1: feedback or a per-frame event
     is_fb: npt.NDArray[np.bool_]  # decoded feedback to integrate in bulk
-    p0: npt.NDArray[Any]  # the decoded feedback values (zero elsewhere)
+    fb_rows: npt.NDArray[np.int64]  # its rows, ascending
+    p0: npt.NDArray[Any]  # the decoded feedback values, one per feedback row
     p1: npt.NDArray[Any]
 
 
@@ -358,15 +359,11 @@ class ArrayClassifier:
         codes, fb_rows, p0s, p1s = self.codec.classify_arrays(
             ident, extended, remote, err, fd, dlc, data
         )
-        m = can_id.shape[0]
-        is_fb = np.zeros(m, bool)
+        is_fb = np.zeros(can_id.shape[0], bool)
         is_fb[fb_rows] = True
-        p0 = np.zeros(m, p0s.dtype)
-        p1 = np.zeros(m, p1s.dtype)
-        p0[fb_rows], p1[fb_rows] = p0s, p1s
         # feedback and command inputs are left to the next steps (−1)
-        codes[is_fb | (codes == CODE[FrameClass.COMMAND_INPUT])] = -1
-        return Classified(codes, is_fb, p0, p1)
+        np.putmask(codes, is_fb | (codes == CODE[FrameClass.COMMAND_INPUT]), -1)
+        return Classified(codes, is_fb, fb_rows, p0s, p1s)
 
 
 class Replayer:
@@ -503,9 +500,8 @@ class Replayer:
             # command inputs are per-frame events at their place in the stream
             is_event = (cls < 0) & ~is_fb
             counts += np.bincount(cls[~is_fb & ~is_event], minlength=len(CLASSES))
-            if is_fb.any():
-                fb_pos = np.flatnonzero(is_fb)
-                fb.append((li[fb_pos], t[fb_pos], c.p0[fb_pos], c.p1[fb_pos]))
+            if c.fb_rows.shape[0]:
+                fb.append((li[c.fb_rows], t[c.fb_rows], c.p0, c.p1))
             if is_event.any():
                 for row in np.flatnonzero(is_event).tolist():
                     events.append((int(li[row]), k, row))

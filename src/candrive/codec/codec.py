@@ -229,7 +229,7 @@ class Codec:
         for k, f in self._feedback_fid.items():
             rows = keys == k
             key_fb |= rows
-            fid[rows] = f
+            np.putmask(fid, rows, f)
         fb_rows = np.flatnonzero(undecided & key_fb)
         p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], take_rows(data, fb_rows))
         codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
