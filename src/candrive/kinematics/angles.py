@@ -23,15 +23,13 @@ def wrap_angle(theta_rad: float) -> float:
 def wrap_angle_batch(theta_rad: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Vectorized :func:`wrap_angle`, to (−π, π]."""
     t = np.asarray(theta_rad, dtype=np.float64)
-    out = np.array(t, dtype=np.float64, copy=True)
-    far = ~((t > -math.pi) & (t <= math.pi))  # NaN too; the others are their own wrap
-    if far.any():
-        # fmod is exact, and by Sterbenz's lemma so is the one subtraction of 2π that
-        # brings (π, 2π) down to (−π, 0): the result equals math.remainder's bit for bit.
-        r = np.fmod(t[far], TWO_PI)
-        r = np.where(r > math.pi, r - TWO_PI, r)
-        out[far] = np.where(r <= -math.pi, r + TWO_PI, r)
-    return out
+    if t.size and -math.pi < t.min() and t.max() <= math.pi:  # NaN fails: wrapped below
+        return t.copy()  # each its own wrap
+    # fmod is exact, and by Sterbenz's lemma so is the one subtraction of 2π that
+    # brings (π, 2π) down to (−π, 0): the result equals math.remainder's bit for bit.
+    r = np.fmod(t, TWO_PI)
+    r = np.where(r > math.pi, r - TWO_PI, r)
+    return np.where(r <= -math.pi, r + TWO_PI, r)
 
 
 def angle_diff(a_rad: float, b_rad: float) -> float:
