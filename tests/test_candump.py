@@ -16,8 +16,10 @@ from candrive import candump
 from candrive.candump import (
     MAX_LINE_BYTES,
     channel_key,
+    merge_parts,
     parse_candump_line,
     parse_chunk,
+    parse_chunk_parts,
     read_chunks,
     split_lines,
     timestamp_us,
@@ -320,3 +322,34 @@ def test_batches_of_lines_parse_as_one(monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("line_index", "t_us", "can_id", "dlc", "data", "channel_ok", "slow_lines"):
         assert np.array_equal(getattr(whole, name), getattr(parts, name)), name
     assert whole.line_index.shape[0] == 500 - lines.count("x") - lines.count("")
+
+
+@settings(max_examples=150)
+@given(st.lists(candump_line(), min_size=1, max_size=80), st.sampled_from([None, "can0"]))
+def test_parts_with_pinned_ids_are_the_same_lines(
+    lines: list[tuple[str, bool]], channel: str | None
+) -> None:
+    """Pinning IDs only cuts parts: merged, they are parse_chunk's answer, and a one-ID
+    part holds that ID's lines and nothing else."""
+    buf = "".join(ln + "\n" for ln, _ in lines).encode()
+    rng = random.Random(len(buf))
+    ids = [parse_candump_line(ln) for ln, ok in lines if ok]
+    pinned = frozenset(
+        (m.arbitration_id, m.is_extended_id)
+        for m in ids
+        if m is not None and not m.is_error_frame and rng.random() < 0.6
+    )
+    whole = parse_chunk(buf, channel)
+    cp = parse_chunk_parts(buf, channel, pinned)
+    merged = merge_parts(cp.parts, cp.nlines, cp.starts, cp.ends)
+    for name in ("line_index", "t_us", "can_id", "extended", "remote", "fd", "dlc", "data"):
+        assert np.array_equal(getattr(whole, name), getattr(merged, name)), name
+    assert np.array_equal(whole.slow_lines, cp.slow_lines)
+    for pc in cp.parts:
+        assert np.all(np.diff(pc.line_index) > 0)
+        if pc.one_id:
+            key = (int(pc.can_id[0]), bool(pc.extended[0]))
+            assert key in pinned
+            assert (pc.can_id == key[0]).all() and (pc.extended == key[1]).all()
+            for name in ("remote", "fd", "dlc", "channel_ok"):
+                assert (getattr(pc, name) == getattr(pc, name)[0]).all(), name

@@ -261,3 +261,45 @@ def test_a_classic_message_longer_than_8_bytes_is_refused(tmp_path: Path) -> Non
     )
     with pytest.raises(ConfigError, match=r"WHEEL_SPEED_CMD is a classic CAN .* of 12 bytes"):
         _fd_codec(tmp_path, dbc=dbc)
+
+
+@pytest.mark.parametrize(
+    "cfg_path",
+    [
+        ROOT / "config" / "diffdrive.yaml",
+        ROOT / "config" / "wheel-loader-j1939.yaml",
+        ROOT / "config" / "diffdrive-fd.yaml",
+        ROOT / "tests" / "data" / "exotic.yaml",
+    ],
+    ids=lambda p: p.name,
+)
+def test_one_id_classification_equals_the_array_one(cfg_path: Path) -> None:
+    """classify_one_id (a chunk's part of one ID, flags and length) answers what
+    classify_arrays answers row by row, for every ID of the config and some others, any
+    flags and lengths, and payloads that include not-available values."""
+    import numpy as np
+
+    codec = load_codec(load_config(cfg_path))
+    rng = np.random.default_rng(7)
+    ids = sorted({m.frame_id for m in (r.message for r in codec.roles.roles.values())})
+    cases = [(i, i > 0x7FF) for i in ids] + [(0x123, False), (0x18FEF1AA, True), (0x7FF, False)]
+    width = 64 if codec.uses_fd else 8
+    for ident, ext in cases:
+        for rtr, err, fd, n in itertools.product(
+            (False, True), (False, ext), (False, True), (0, 3, 8)
+        ):
+            data = rng.integers(0, 256, (40, width), dtype=np.uint8)
+            data[::7, :4] = 0xFF  # J1939's not-available range, where signals have it
+            data[:, n:] = 0
+            one = codec.classify_one_id(ident, ext, rtr, err, fd, n, data)
+            arr = codec.classify_arrays(
+                np.full(40, ident, np.int64),
+                np.full(40, ext),
+                np.full(40, rtr),
+                np.full(40, err),
+                np.full(40, fd),
+                np.full(40, n, np.int64),
+                data,
+            )
+            for a, b in zip(one, arr, strict=True):
+                assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")

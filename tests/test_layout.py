@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.codec.layout import FastDecoder, FastEncoder, raw_range, take_rows
+from candrive.codec.layout import FastDecoder, FastEncoder, raw_range
 from candrive.codec.roles import load_codec, message_def
 from candrive.configfile import load_config
 from tests.conftest import ROOT
@@ -110,7 +110,6 @@ def _one_signal_message(length: int, signed: bool, is_float: bool) -> Any:
 @settings(max_examples=200)
 @given(st.integers(0, 2**64 - 1))
 def test_unsigned_64_bit_values_stay_unsigned_in_arrays(v: int) -> None:
-    import numpy as np
 
     dec = FastDecoder(_one_signal_message(64, False, False), ["S"])
     payload = v.to_bytes(8, "little")
@@ -120,8 +119,6 @@ def test_unsigned_64_bit_values_stay_unsigned_in_arrays(v: int) -> None:
 
 def test_a_signalling_nan_decodes_quietly() -> None:
     import warnings
-
-    import numpy as np
 
     dec = FastDecoder(_one_signal_message(32, False, True), ["S"])
     snan = np.array([[0x01, 0x00, 0x80, 0x7F, 0, 0, 0, 0]], np.uint8)  # float32 sNaN
@@ -165,7 +162,6 @@ def fd_message(draw: st.DrawFn) -> Any:
 def test_fd_payloads_decode_as_cantools_one_by_one_and_in_arrays(m: Any, data: Any) -> None:
     """Big-endian shifts depend on the message length: up to 64 bytes, the scalar and the
     array decoders equal cantools, and encoding round-trips."""
-    import numpy as np
 
     md = message_def(m, Path("fd.dbc"))
     assert md.is_fd and md.length == m.length
@@ -184,13 +180,3 @@ def test_fd_payloads_decode_as_cantools_one_by_one_and_in_arrays(m: Any, data: A
     packed = FastEncoder(md).pack(raws)
     assert packed == m.encode(raws, scaling=False, strict=False)
     assert dict(zip(dec.names, dec.raw(packed), strict=True)) == raws
-
-
-def test_take_rows_is_fancy_indexing() -> None:
-    rng = np.random.default_rng(4)
-    for width in (8, 16, 64, 12):
-        data = rng.integers(0, 256, (300, width), dtype=np.uint8)
-        rows = rng.integers(0, 300, 123)
-        assert np.array_equal(take_rows(data, rows), data[rows])
-        assert np.array_equal(take_rows(data[::2], rows // 2), data[::2][rows // 2])
-    assert take_rows(np.zeros((0, 8), np.uint8), np.zeros(0, np.int64)).shape == (0, 8)

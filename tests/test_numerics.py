@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.numerics import NeumaierSum, compensated_cumsum
+from candrive.numerics import NeumaierSum, compensated_cumsum, take_rows
 
 
 def _exact_prefix(start: float, inc: list[float]) -> list[float]:
@@ -55,3 +55,13 @@ def test_a_long_sum_far_from_the_origin_loses_nothing() -> None:
     naive = np.cumsum(np.array([10_000.0, *inc]))[-1]
     assert abs(naive - exact) > abs(float(got[-1]) - exact)
     assert compensated_cumsum(acc, []).shape == (0,)
+
+
+def test_take_rows_is_fancy_indexing() -> None:
+    rng = np.random.default_rng(4)
+    for width in (8, 16, 64, 12):
+        data = rng.integers(0, 256, (300, width), dtype=np.uint8)
+        rows = rng.integers(0, 300, 123)
+        assert np.array_equal(take_rows(data, rows), data[rows])
+        assert np.array_equal(take_rows(data[::2], rows // 2), data[::2][rows // 2])
+    assert take_rows(np.zeros((0, 8), np.uint8), np.zeros(0, np.int64)).shape == (0, 8)

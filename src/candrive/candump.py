@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from candrive.frames import CAN_EFF_MASK, CAN_ERR_FLAG, fd_length
+from candrive.numerics import take_rows
 
 if TYPE_CHECKING:
     import can
@@ -282,6 +283,7 @@ class ParsedChunk:
     nlines: int
     starts: I64  # byte offset of every line of the chunk
     ends: I64  # end offset (exclusive, without CR/LF)
+    one_id: bool = False  # every row has the same ID, flags and length (a pinned template)
 
 
 def _per_line_positions(
@@ -511,13 +513,16 @@ def parse_chunk(buf: bytes, channel: str | None = None) -> ParsedChunk:
     return res
 
 
-def parse_chunk_parts(buf: bytes, channel: str | None = None) -> ChunkParts:
+def parse_chunk_parts(
+    buf: bytes, channel: str | None = None, pinned: frozenset[tuple[int, bool]] = frozenset()
+) -> ChunkParts:
     """:func:`parse_chunk` in parts.
 
     Lines are grouped by width; each of the most common widths learns a template from
     its first line (:func:`_template`) and parses every line that fits it
-    (:func:`_parse_template`), up to three templates per width.  The rest go through
-    :func:`_parse_general`.
+    (:func:`_parse_template`), up to four templates per width.  The rest go through
+    :func:`_parse_general`.  The lines of a template part whose (ID, extended) is in
+    ``pinned`` make a part of their own (``one_id``).
     """
     a, starts, ends = split_lines(buf)
     n = starts.shape[0]
@@ -540,7 +545,7 @@ def parse_chunk_parts(buf: bytes, channel: str | None = None) -> ChunkParts:
         # many short lines: in batches, so that memory is bounded by the block's size
         for i in range(0, todo_all.shape[0], _MAX_BATCH):
             todo = todo_all[i : i + _MAX_BATCH]
-            _parse_lines(a, words, starts, ends, todo, channel, parts, slow)
+            _parse_lines(a, words, starts, ends, todo, channel, pinned, parts, slow)
     return ChunkParts(parts, np.sort(np.concatenate(slow)), n, starts, ends)
 
 
@@ -554,6 +559,7 @@ def _parse_lines(
     ends: I64,
     todo: I64,
     channel: str | None,
+    pinned: frozenset[tuple[int, bool]],
     parts: list[ParsedChunk],
     slow: list[I64],
 ) -> None:
@@ -571,11 +577,10 @@ def _parse_lines(
             if tpl is None:
                 break
             fits, good, pc = _parse_template(words, starts[sel], tpl, channel)
-            done = sel[fits]
             if pc.line_index.shape[0]:
-                pc.line_index = done[pc.line_index]
-                parts.append(pc)
-            slow.append(done[~good])
+                pc.line_index = sel[pc.line_index]
+                parts.extend(_split_pinned(pc, pinned) if pinned else (pc,))
+            slow.append(sel[fits & ~good])
             sel = sel[~fits]
             if sel.shape[0] == 0:
                 break
@@ -763,12 +768,13 @@ def _parse_template(
 ) -> tuple[BoolA, BoolA, ParsedChunk]:
     """The lines at ``st`` that fit ``tpl``, exactly as the reference parses them.
 
-    Returns (fits: the line has the template's shape, good: of those, the ones the
-    reference accepts — the others are malformed, for it to report —, the parsed good
-    lines).  Each line is read as 8-byte words from its first byte (aligned gathers,
-    joined by a shift of the line's offset in its first word) and checked against the
-    template word by word with SWAR arithmetic; fields are cut out of the words with
-    funnel shifts.
+    Returns (fits: the line has the template's shape, good: it fits and the reference
+    accepts it — those that fit and are not good are malformed, for it to report —, the
+    good lines parsed, ``line_index`` their rows in ``st``).
+
+    Each line is read as 8-byte words from its first byte (aligned gathers, joined by a
+    shift of the line's offset in its first word) and checked against the template word
+    by word with SWAR arithmetic; fields are cut out of the words with funnel shifts.
     """
     nw = (tpl.width + 7) // 8
     k0 = st >> 3
@@ -782,9 +788,7 @@ def _parse_template(
         if e is not None:
             err = e if err is None else err | e
     fits = np.ones(st.shape[0], bool) if err is None else np.asarray(err == _u(0))
-    if not fits.all():
-        words = [w[fits] for w in words]
-    m = words[0].shape[0]
+    m = st.shape[0]  # every row is decoded (rows that do not fit are dropped at the end)
     # timestamp: exact integer µs, then the float rounding the reference does
     k = tpl.secs
     if k > 8:
@@ -827,6 +831,7 @@ def _parse_template(
         data = pay.astype("<u8").view(np.uint8).reshape(m, 8)
         dlc = nbytes
     on = channel is None or channel_key(tpl.channel) == channel_key(channel)
+    good &= fits
     idx = np.flatnonzero(good)
     whole = idx.shape[0] == m
     pc = ParsedChunk(
@@ -845,6 +850,52 @@ def _parse_template(
         ends=st,
     )
     return fits, good, pc
+
+
+def _split_pinned(pc: ParsedChunk, pinned: frozenset[tuple[int, bool]]) -> list[ParsedChunk]:
+    """A template's part (one shape: flags and length alike) cut into a part per pinned
+    ID it holds (``one_id``) and the rest."""
+    ext = bool(pc.extended[0])
+    out: list[ParsedChunk] = []
+    rest: BoolA | None = None
+    for ident, e in pinned:
+        if e != ext:
+            continue
+        rows = pc.can_id == ident
+        if not rows.any():
+            continue
+        if rest is None and rows.all():
+            pc.one_id = True
+            return [pc]
+        out.append(_rows_of(pc, np.flatnonzero(rows), one_id=True))
+        rest = ~rows if rest is None else rest & ~rows
+    if rest is None:
+        return [pc]
+    if rest.any():
+        out.append(_rows_of(pc, np.flatnonzero(rest), one_id=False))
+    return out
+
+
+def _rows_of(pc: ParsedChunk, rows: I64, one_id: bool) -> ParsedChunk:
+    """Some rows of a template's part (its flags, length and channel are the same in
+    every row)."""
+    k = rows.shape[0]
+    return ParsedChunk(
+        line_index=pc.line_index[rows],
+        t_us=pc.t_us[rows],
+        can_id=pc.can_id[rows],
+        extended=pc.extended[:k],
+        remote=pc.remote[:k],
+        fd=pc.fd[:k],
+        dlc=pc.dlc[:k],
+        data=take_rows(pc.data, rows),
+        channel_ok=pc.channel_ok[:k],
+        slow_lines=pc.slow_lines,
+        nlines=pc.nlines,
+        starts=pc.starts,
+        ends=pc.ends,
+        one_id=one_id,
+    )
 
 
 def merge_parts(parts: list[ParsedChunk], n: int, starts: I64, ends: I64) -> ParsedChunk:
@@ -884,9 +935,7 @@ def _cat_data(parts: list[U8], order: I64 | None = None) -> U8:
     then rows in ``order`` (gathered as 8-byte words: 2-D byte gathers are slow)."""
     width = max(p.shape[1] for p in parts)
     d = np.concatenate([p if p.shape[1] == width else _widen(p, width) for p in parts])
-    if order is None:
-        return d
-    return d.view("<u8")[order].view(np.uint8).reshape(order.shape[0], width)
+    return d if order is None else take_rows(d, order)
 
 
 def _widen(d: U8, width: int) -> U8:

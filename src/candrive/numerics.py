@@ -1,4 +1,4 @@
-"""Compensated summation, scalar and batch.
+"""Compensated summation, scalar and batch; and a row gather for payload arrays.
 
 A day of 100 Hz odometry is ~10⁷ position increments added to coordinates that may be
 kilometres from the origin; naive float summation loses ~n·ε·|x| to rounding.  Neumaier's
@@ -7,12 +7,25 @@ variant of Kahan summation keeps the lost low-order part in a second float.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
 _BLOCK = 256
+
+
+def take_rows(data: npt.NDArray[np.uint8], rows: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
+    """``data[rows]`` for an (n, 8k) payload array, gathered as 8-byte words (numpy's
+    2-D byte gathers cost several times more)."""
+    if data.shape[1] % 8 or not data.flags.c_contiguous:
+        out: npt.NDArray[np.uint8] = data[rows]
+        return out
+    words = data.view("<u8")
+    gathered: npt.NDArray[np.uint8] = words[rows].view(np.uint8).reshape(-1, data.shape[1])
+    return gathered
 
 
 class NeumaierSum:

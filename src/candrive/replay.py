@@ -359,11 +359,32 @@ class ArrayClassifier:
         codes, fb_rows, p0s, p1s = self.codec.classify_arrays(
             ident, extended, remote, err, fd, dlc, data
         )
-        is_fb = np.zeros(can_id.shape[0], bool)
+        return self._laid_out(codes, fb_rows, p0s, p1s)
+
+    def one_id(self, pc: ParsedChunk) -> Classified:
+        """:meth:`__call__` for a part whose rows share one ID, flags and length."""
+        ident = int(pc.can_id[0])
+        ext = bool(pc.extended[0])
+        codes, fb_rows, p0s, p1s = self.codec.classify_one_id(
+            ident & CAN_EFF_MASK,
+            ext,
+            bool(pc.remote[0]),
+            ext and bool(ident & CAN_ERR_FLAG),
+            bool(pc.fd[0]),
+            int(pc.dlc[0]),
+            pc.data,
+        )
+        return self._laid_out(codes, fb_rows, p0s, p1s)
+
+    @staticmethod
+    def _laid_out(
+        codes: npt.NDArray[np.int8], fb_rows: npt.NDArray[np.int64], p0: Any, p1: Any
+    ) -> Classified:
+        is_fb = np.zeros(codes.shape[0], bool)
         is_fb[fb_rows] = True
         # feedback and command inputs are left to the next steps (−1)
         np.putmask(codes, is_fb | (codes == CODE[FrameClass.COMMAND_INPUT]), -1)
-        return Classified(codes, is_fb, fb_rows, p0s, p1s)
+        return Classified(codes, is_fb, fb_rows, p0, p1)
 
 
 class Replayer:
@@ -382,6 +403,8 @@ class Replayer:
         self.plain_candump = 0  # malformed lines in candump's default (not -L) format
         self._want = None if opts.log_channel is None else channel_key(opts.log_channel)
         self._classifier: ArrayClassifier | None = None
+        # feedback IDs: a line of one parses against a template with the ID fixed
+        self._pinned = frozenset(codec.feedback_keys)
 
     # --------------------------------------------------------------- events
     def _apply_input(self, payload: Any) -> None:
@@ -471,7 +494,7 @@ class Replayer:
         """
         if self._classifier is None:
             self._classifier = ArrayClassifier(self.codec)
-        cp = parse_chunk_parts(buf, self.opts.log_channel)
+        cp = parse_chunk_parts(buf, self.opts.log_channel, self._pinned)
         counts = np.zeros(len(CLASSES), np.int64)
         fb: list[tuple[Any, ...]] = []  # per part: lines, t, p0, p1 of its feedback
         events: list[tuple[int, int, int]] = []  # (line, part, row) of command inputs
@@ -487,7 +510,10 @@ class Replayer:
                 )
             if li.shape[0] == 0:
                 continue
-            c = self._classifier(cid, ext, remote, fd, dlc, data)
+            if pc.one_id:
+                c = self._classifier.one_id(pc)
+            else:
+                c = self._classifier(cid, ext, remote, fd, dlc, data)
             cls, is_fb = c.cls, c.is_fb
             # for the hint, should nothing be integrated (once something is, there is none)
             if self.sink.count == 0:

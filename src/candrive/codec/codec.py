@@ -35,7 +35,6 @@ from candrive.codec.layout import (
     MessageDef,
     RawValue,
     raw_range,
-    take_rows,
 )
 from candrive.codec.rolemap import Role, RoleMap
 from candrive.config import Config
@@ -51,6 +50,7 @@ from candrive.frames import (
     fd_length,
 )
 from candrive.kinds import RobotKind, kind_class
+from candrive.numerics import take_rows
 from candrive.protocol import INPUT_GROUPS, OUTPUT_ROLES
 
 Decoded = tuple[FrameClass, Any]
@@ -238,6 +238,36 @@ class Codec:
             fb_rows, p0, p1 = fb_rows[keep], p0[keep], p1[keep]
         codes[undecided & ~key_fb & (role == INPUT)] = _COMMAND_INPUT
         return codes, fb_rows, p0, p1
+
+    def classify_one_id(
+        self,
+        ident: int,
+        eff: bool,
+        rtr: bool,
+        err: bool,
+        fd: bool,
+        n: int,
+        data: npt.NDArray[np.uint8],
+    ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], Any, Any]:
+        """:meth:`classify_arrays` for rows that share one ID, its flags and length (a
+        pinned part of a chunk): the table is read once, only payloads are per row."""
+        m = data.shape[0]
+        key = self.ids.match(ident, eff)
+        role, need, want_fd = self._entries.get(key, self._not_ours)
+        cls = self._memo.get((role, need, want_fd, err, rtr, fd, n), _MISS)
+        if cls is _MISS:
+            cls = self._first_class(role, need, want_fd, err, rtr, fd, n)
+        fid = self._feedback_fid.get(key)
+        if cls is not None or fid is None:
+            code = CODE[cls] if cls is not None else _COMMAND_INPUT if role == INPUT else DECODE
+            p0, p1, _ = self.kind.feedback_batch(np.empty(0, np.int64), data[:0])
+            return np.full(m, code, np.int8), np.empty(0, np.int64), p0, p1
+        p0, p1, bad = self.kind.feedback_batch(np.full(m, fid, np.int64), data)
+        codes = np.where(bad, _OUT_OF_RANGE, _FEEDBACK).astype(np.int8)
+        if bad.any():
+            keep = ~bad
+            return codes, np.flatnonzero(keep), p0[keep], p1[keep]
+        return codes, np.arange(m, dtype=np.int64), p0, p1
 
     # ------------------------------------------------------------------ sending
     def raw_for(self, role: str, value: float) -> tuple[RawValue, bool]:

@@ -93,17 +93,6 @@ class FieldLayout:
         return (1 << self.length) - 1
 
 
-def take_rows(data: npt.NDArray[np.uint8], rows: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
-    """``data[rows]`` for an (n, 8k) payload array, gathered as 8-byte words (numpy's
-    2-D byte gathers cost several times more)."""
-    if data.shape[1] % 8 or not data.flags.c_contiguous:
-        out: npt.NDArray[np.uint8] = data[rows]
-        return out
-    words = data.view("<u8")
-    gathered: npt.NDArray[np.uint8] = words[rows].view(np.uint8).reshape(-1, data.shape[1])
-    return gathered
-
-
 def field_layout(sig: SignalDef, nbytes: int) -> FieldLayout:
     """The shift of a signal inside an ``nbytes`` payload."""
     if sig.byte_order == "little_endian":

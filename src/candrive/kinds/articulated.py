@@ -10,12 +10,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from candrive.codec.layout import FastDecoder, take_rows
+from candrive.codec.layout import FastDecoder
 from candrive.config import Config
 from candrive.frames import FrameClass
 from candrive.kinds.base import Decoded, Handler, Imperfections, Raws, RobotKind, params_from_config
 from candrive.kinds.differential import _check_carries, _role_error
 from candrive.kinematics import Pose
+from candrive.numerics import take_rows
 from candrive.odometry import ArticulatedGeometry, ArticulatedOdometry, BatchResult, Outcome
 
 if TYPE_CHECKING:  # the controller and the plant are imported where they are made

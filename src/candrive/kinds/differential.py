@@ -11,12 +11,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from candrive.codec.layout import FastDecoder, take_rows
+from candrive.codec.layout import FastDecoder
 from candrive.config import Config
 from candrive.errors import ConfigError
 from candrive.frames import FrameClass
 from candrive.kinds.base import Decoded, Handler, Imperfections, Raws, RobotKind, params_from_config
 from candrive.kinematics import Pose
+from candrive.numerics import take_rows
 from candrive.odometry import BatchResult, DiffGeometry, DiffOdometry, Outcome
 
 if TYPE_CHECKING:  # the controller and the plant are imported where they are made
