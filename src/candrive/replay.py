@@ -82,7 +82,7 @@ def _load_orjson() -> Any:
 
 
 _NO_SLOW = (np.empty(0, np.int64), 0, np.empty(0, np.int64), np.empty(0, np.int64))
-CHUNK_BYTES = 2 << 20  # measured: small chunks stay in cache (bench/bench_replay.py)
+CHUNK_BYTES = 1 << 20  # measured: arrays of ~20 000 lines stay in cache (bench/bench_replay.py)
 
 
 @cache
