@@ -4,18 +4,23 @@
 
 One run measures, on the same machine and logs, the CPU time (user + system) and the peak
 RSS of: the baseline (can.LogReader + cantools + Python odometry), the reference path,
-the fast path without and with ``--csv``, and the fast path on an articulated log and
-on split (two-message) feedback; it prints frames (or rows) per CPU-second and the
-ratios against the baseline, then the peak RSS of the fast path at ``--big`` frames.
+the fast path without and with ``--csv`` and with the progress bar on a terminal, on a
+log of feedback alone (as a robot's log of its own bus looks), and on an articulated log
+and on split (two-message) feedback; it prints frames (or rows) per CPU-second and the
+ratios against the baseline of the same log, then the peak RSS of the fast path at
+``--big`` frames.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import pty
 import resource
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from _common import ROOT, write_encoder_log
@@ -73,13 +78,40 @@ _WRAP = (
 )
 
 
-def measure(args: list[str]) -> tuple[float, float]:
-    """(CPU seconds, peak RSS in MiB) of one child: ``args`` = a module or script, argv."""
+def measure(args: list[str], tty: bool = False) -> tuple[float, float]:
+    """(CPU seconds, peak RSS in MiB) of one child: ``args`` = a module or script, argv.
+    With ``tty``, its stderr is a terminal (a pty), so that replay draws its progress
+    bar; what it draws is read and dropped."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
-    _, err = proc.communicate()
+    if tty:
+        master, slave = pty.openpty()
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=slave
+        )
+        os.close(slave)
+        chunks: list[bytes] = []
+
+        def drain() -> None:
+            while True:
+                try:
+                    b = os.read(master, 65536)
+                except OSError:
+                    return
+                if not b:
+                    return
+                chunks.append(b)
+
+        reader = threading.Thread(target=drain)
+        reader.start()
+        proc.wait()
+        reader.join()
+        os.close(master)
+        err = b"".join(chunks).replace(b"\r\n", b"\n")
+    else:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        _, err = proc.communicate()
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode:
         raise SystemExit(f"failed ({proc.returncode}): {' '.join(args)}\n{err.decode()}")
@@ -123,6 +155,7 @@ def make_logs(tmp: Path, n: int) -> None:
         write_encoder_log(tmp / "big.log", -n, seed=2)
         return
     write_encoder_log(tmp / "bench.log", n)
+    write_encoder_log(tmp / "pure.log", n, other_ratio=0.0, seed=3)
     write_log(tmp / "art.log", art_log_lines(art_motion(3, round(n / 1.3), 200_000)))
     split_log(tmp / "split.log", n)
 
@@ -146,36 +179,44 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         # logs are written by a child: a child's peak RSS counts the parent's at fork
         subprocess.run([*me, "--make", tmp, str(n)], check=True)
-        log, art, sp = (Path(tmp) / name for name in ("bench.log", "art.log", "split.log"))
+        log, pure, art, sp = (
+            Path(tmp) / name for name in ("bench.log", "pure.log", "art.log", "split.log")
+        )
         print(
             f"log: {n:,} frames (70 % WHEEL_ENCODERS at 100 Hz, 30 % other IDs), "
             f"{log.stat().st_size / 1e6:.1f} MB; CPU seconds of each process, start included"
         )
         cb, rb = measure([script, "--baseline-only", str(log)])
-        rows = [("baseline: can.LogReader + cantools + Python odometry", cb, rb, n, "frames")]
+        rows = [("baseline: can.LogReader + cantools + Python odometry", cb, rb, n, "frames", cb)]
         cr, rr = measure(replay_args(CFG, log, "--json", "--no-fast"))
-        rows.append(("reference path (per frame)", cr, rr, n, "frames"))
+        rows.append(("reference path (per frame)", cr, rr, n, "frames", cb))
         cf, rf = min(measure(replay_args(CFG, log, "--json")) for _ in range(3))
-        rows.append(("fast path, CSV off", cf, rf, n, "frames"))
+        rows.append(("fast path, CSV off", cf, rf, n, "frames", cb))
         csv = Path(tmp) / "out.csv"
         cc, rc = min(measure(replay_args(CFG, log, "--json", "--csv", str(csv))) for _ in range(3))
         nrows = count_lines(csv) - 1
-        rows.append(("fast path, CSV on", cc, rc, n, "frames"))
-        rows.append(("fast path, CSV on (rows)", cc, rc, nrows, "rows"))
+        rows.append(("fast path, CSV on", cc, rc, n, "frames", cb))
+        rows.append(("fast path, CSV on (rows)", cc, rc, nrows, "rows", cb))
+        ct, rt = min(measure(replay_args(CFG, log, "--json"), tty=True) for _ in range(3))
+        rows.append(("fast path, progress bar on a terminal", ct, rt, n, "frames", cb))
+        cbp, rbp = measure([script, "--baseline-only", str(pure)])
+        rows.append(("baseline, feedback-only log", cbp, rbp, n, "frames", cbp))
+        cp, rp = min(measure(replay_args(CFG, pure, "--json")) for _ in range(3))
+        rows.append(("fast path, feedback-only log", cp, rp, n, "frames", cbp))
         n_art = count_lines(art)
         ca, ra = min(measure(replay_args(ART_CFG, art, "--json")) for _ in range(2))
-        rows.append(("fast path, articulated", ca, ra, n_art, "frames"))
+        rows.append(("fast path, articulated", ca, ra, n_art, "frames", cb))
         cs, rs = min(measure(replay_args(SPLIT_CFG, sp, "--json")) for _ in range(2))
-        rows.append(("fast path, split feedback", cs, rs, n, "frames"))
-        for name, cpu, rss, count, unit in rows:
+        rows.append(("fast path, split feedback", cs, rs, n, "frames", cb))
+        for name, cpu, rss, count, unit, base in rows:
             rate = count / cpu / 1e6
-            ratio = "" if unit == "rows" else f"  {cb / n / (cpu / count):6.1f}× baseline"
+            ratio = "" if unit == "rows" else f"  {base / n / (cpu / count):6.1f}× baseline"
             print(
                 f"{name:54s} {cpu:6.2f} CPU-s  {rate:6.3f} M {unit}/CPU-s{ratio}  "
                 f"peak RSS {rss:4.0f} MiB"
             )
         if args.big:
-            for path in (log, art, sp):
+            for path in (log, pure, art, sp):
                 path.unlink()
             subprocess.run([*me, "--make", tmp, str(-args.big)], check=True)
             big = Path(tmp) / "big.log"
