@@ -137,8 +137,18 @@ class BatchResult:
     t_us: IntArray
     x: FloatArray
     y: FloatArray
-    theta: FloatArray  # wrapped to (−π, π]
+    heading: FloatArray  # rad; wrapped to (−π, π] unless ``heading_wrapped`` is False
     frame_outcomes: npt.NDArray[np.int8]  # per input frame: 0 update/pending, 1 glitch, 2 non-mono
+    heading_wrapped: bool = True
+
+    @property
+    def theta(self) -> FloatArray:
+        """The headings, wrapped to (−π, π]: on first use, as a replay that writes no rows
+        never reads them (the wrap is a sixth of the integration's cost)."""
+        if not self.heading_wrapped:
+            self.heading = wrap_angle_batch(self.heading)
+            self.heading_wrapped = True
+        return self.heading
 
     @classmethod
     def empty(cls, nframes: int = 0) -> BatchResult:
@@ -528,9 +538,9 @@ class DiffOdometry:
         self._n_l += int(n_l.sum())
         self._n_r += int(n_r.sum())
         if self._equal:
-            theta = wrap_angle_batch(self._theta0 + d_new.astype(np.float64) * step / l)
+            heading = self._theta0 + d_new.astype(np.float64) * step / l
         else:
-            theta = wrap_angle_batch(th_pw)
+            heading = th_pw
         # gaps between consecutive updates, including the one before this batch
         prev = self._last_update_t
         intervals = np.diff(t_us) if prev is None else np.diff(t_us, prepend=np.int64(prev))
@@ -554,7 +564,7 @@ class DiffOdometry:
         cr = np.cumsum(n_r[tail:]) + (n0_r + int(n_r[:tail].sum()))
         for tt, a, b in zip(t_us[tail:].tolist(), cl.tolist(), cr.tolist(), strict=True):
             ve.push(tt, a + b, b - a)
-        return BatchResult(t_us.copy(), x, y, theta, np.zeros(0, np.int8))
+        return BatchResult(t_us.copy(), x, y, heading, np.zeros(0, np.int8), heading_wrapped=False)
 
     def feed_batch(
         self, t_us: npt.ArrayLike, raw_l: npt.ArrayLike, raw_r: npt.ArrayLike

@@ -66,7 +66,7 @@ from candrive.logreaders import (
     open_binary,
     overlong_reason,
 )
-from candrive.odometry import Outcome
+from candrive.odometry import BatchResult, Outcome
 from candrive.plotting import pyplot, save_xy
 from candrive.poses import parse_pose
 
@@ -247,13 +247,19 @@ class RowSink:
             t, np.array([r[1] for r in p]), np.array([r[2] for r in p]), np.array([r[3] for r in p])
         )
 
+    def batch(self, res: BatchResult) -> None:
+        """The updates of a batch (their headings are only read when written or plotted)."""
+        wanted = self.csv is not None or self.want_plot
+        self.rows(res.t_us, res.x, res.y, res.theta if wanted else None)
+
     def rows(
         self,
         t_us: npt.NDArray[np.int64],
         x: npt.NDArray[np.float64],
         y: npt.NDArray[np.float64],
-        theta: npt.NDArray[np.float64],
+        theta: npt.NDArray[np.float64] | None,
     ) -> None:
+        """Updates in order; ``theta`` may be None when there is no CSV and no plot."""
         n = t_us.shape[0]
         if n == 0:
             return
@@ -265,6 +271,10 @@ class RowSink:
             self.intervals.add(np.diff(t_us))
             self.first_t = int(t_us[0])
         self.last_t = int(t_us[-1])
+        if not (self.csv is not None or self.want_plot):
+            self.count += n
+            return
+        assert theta is not None
         if self.csv is not None:
             self.csv.write(csv_rows(t_us / 1e6, x, y, theta))
         if not self.want_plot:
@@ -574,7 +584,7 @@ class Replayer:
     ) -> None:
         """Integrate one run of feedback frames with the batch methods."""
         res = self.ingest.feed_arrays(t, p0, p1)[0]
-        self.sink.rows(res.t_us, res.x, res.y, res.theta)
+        self.sink.batch(res)
 
     def _slow_line(self, path: Path, text: str, lineno: int) -> None:
         try:
