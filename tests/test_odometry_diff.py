@@ -353,3 +353,72 @@ def test_batch_equals_per_frame_with_faults_and_chunks(
     assert o.stats == ref.stats
     assert abs(o.pose.x - ref.pose.x) <= 1e-9 and abs(o.pose.y - ref.pose.y) <= 1e-9
     assert o.pose.theta == ref.pose.theta
+
+
+@st.composite
+def split_stream(draw: st.DrawFn) -> list[tuple[int, int, int]]:
+    """Two wheels' frames in an irregular order: mostly alternating, with repeats,
+    silences, glitches, counter resets, late and duplicate timestamps."""
+    n = draw(st.integers(1, 700))
+    rnd = draw(st.randoms(use_true_random=False))
+    out = []
+    t = 1_000_000
+    raw = [2**31 - 2_000, 123]
+    side = 0
+    for _ in range(n):
+        r = rnd.random()
+        if r < 0.75:
+            side ^= 1  # the usual alternation
+        elif r < 0.8:
+            side = rnd.randrange(2)
+        t += rnd.choice((0, 1, 2_500, 5_000, 5_000, 5_000, 30_000))
+        if rnd.random() < 0.01:
+            t -= 20_000  # back in time
+        c = rnd.random()
+        if c < 0.01:
+            value = raw[side] + rnd.choice((1, -1)) * 10**6  # a glitch, not kept
+        elif c < 0.015:
+            raw[side] += 10**6  # a counter reset: the new value stays
+            value = raw[side]
+        else:
+            raw[side] += rnd.randrange(-60, 61)
+            value = raw[side]
+        out.append((side, t, ((value + 2**31) % 2**32) - 2**31))
+    return out
+
+
+@settings(max_examples=120)
+@given(split_stream(), st.lists(st.integers(1, 300), min_size=1, max_size=6))
+def test_split_batch_gates_as_frame_by_frame(
+    frames: list[tuple[int, int, int]], cuts: list[int]
+) -> None:
+    """The array gate of two-message feedback takes the same frames, pairs them into the
+    same updates and reaches the same state as the per-frame gate, across calls."""
+    ref = make(split=True)
+    ref_t, ref_out = [], []
+    for s, t, r in frames:
+        outcome = ref.feed_side(s, t, r)
+        ref_out.append(outcome)
+        if outcome is Outcome.UPDATE:
+            ref_t.append(ref.last_update_t_us)
+    b = make(split=True)
+    got_t: list[int] = []
+    got_out: list[int] = []
+    i = 0
+    k = 0
+    while i < len(frames):
+        step = cuts[k % len(cuts)] * 3
+        k += 1
+        part = frames[i : i + step]
+        res = b.feed_split_batch([f[0] for f in part], [f[1] for f in part], [f[2] for f in part])
+        got_t.extend(res.t_us.tolist())
+        got_out.extend(res.frame_outcomes.tolist())
+        i += step
+    assert got_t == ref_t
+    code = {Outcome.GLITCH: 1, Outcome.NON_MONOTONIC: 2}
+    assert got_out == [code.get(o, 0) for o in ref_out]
+    for name in ("updates", "glitches", "non_monotonic", "counter_resets", "gaps"):
+        assert getattr(b.stats, name) == getattr(ref.stats, name), name
+    for sa, sb in zip(ref._sides, b._sides, strict=True):
+        assert [getattr(sa, f) for f in sa.__slots__] == [getattr(sb, f) for f in sb.__slots__]
+    assert close(b.pose, ref.pose, 1e-9)

@@ -158,6 +158,9 @@ class BatchResult:
 
 
 OUT_OK, OUT_GLITCH, OUT_NONMONO = 0, 1, 2
+# two-message feedback in arrays: frames gated together at first, doubling up to the max
+_SPLIT_WINDOW_MIN, _SPLIT_WINDOW_MAX = 64, 1 << 14
+_SPLIT_SCALAR_AFTER_FAILURE = 32  # frames gated one by one after a window failed
 
 
 class _Side:
@@ -639,37 +642,149 @@ class DiffOdometry:
     def feed_split_batch(
         self, side: npt.ArrayLike, t_us: npt.ArrayLike, raw: npt.ArrayLike
     ) -> BatchResult:
-        """Feed many single-wheel frames (``side`` 0 = left, 1 = right) at once.
+        """Feed many single-wheel frames (``side`` 0 = left, 1 = right) at once; the same
+        result as :meth:`feed_side` per frame.
 
-        The pairing gate is sequential by nature and runs per frame; the integration,
-        the costly part, is vectorized.
+        From a clean state (started, nothing pending, no glitch candidate) the pairing
+        and the gate are evaluated as arrays (:meth:`_split_vector`); from the first
+        frame they do not pass, the per-frame gate runs until the state is clean again.
         """
         if not self.split:
             raise ValueError("feed_split_batch is for two-message feedback")
-        sides = np.asarray(side, dtype=np.int64).tolist()
-        ts = np.asarray(t_us, dtype=np.int64).tolist()
-        rs = _as_int64_raw(raw).tolist()
-        n = len(ts)
+        s = np.ascontiguousarray(side, dtype=np.int64)
+        t = np.ascontiguousarray(t_us, dtype=np.int64)
+        r = _as_int64_raw(raw)
+        n = t.shape[0]
         outcomes = np.zeros(n, np.int8)
+        parts: list[tuple[IntArray, IntArray, IntArray]] = []
         ut: list[int] = []
         ul: list[int] = []
         ur: list[int] = []
         gate = self._gate_side
-        for i in range(n):
-            outcome, a, b, tu = gate(sides[i], ts[i], rs[i])
-            if outcome is Outcome.UPDATE:
-                ut.append(tu)
-                ul.append(a)
-                ur.append(b)
-            elif outcome is Outcome.GLITCH:
-                outcomes[i] = OUT_GLITCH
-            elif outcome is Outcome.NON_MONOTONIC:
-                outcomes[i] = OUT_NONMONO
-        res = self._integrate_batch(
-            np.array(ut, np.int64), np.array(ul, np.int64), np.array(ur, np.int64)
-        )
+        i = 0
+        window = _SPLIT_WINDOW_MIN
+        while i < n:
+            if self._split_clean() and n - i >= _SPLIT_WINDOW_MIN:
+                if ut:
+                    parts.append(
+                        (np.array(ut, np.int64), np.array(ul, np.int64), np.array(ur, np.int64))
+                    )
+                    ut, ul, ur = [], [], []
+                w = min(window, n - i)
+                done, upd, failed = self._split_vector(s[i : i + w], t[i : i + w], r[i : i + w])
+                if upd is not None:
+                    parts.append(upd)
+                i += done
+                window = _SPLIT_WINDOW_MIN if failed else min(2 * window, _SPLIT_WINDOW_MAX)
+                at_least = _SPLIT_SCALAR_AFTER_FAILURE if failed else 0
+            else:
+                at_least = 0
+            # per frame until the state is clean again (and some frames after a failure)
+            k = i
+            while k < n:
+                outcome, a, b, tu = gate(int(s[k]), int(t[k]), int(r[k]))
+                if outcome is Outcome.UPDATE:
+                    ut.append(tu)
+                    ul.append(a)
+                    ur.append(b)
+                elif outcome is Outcome.GLITCH:
+                    outcomes[k] = OUT_GLITCH
+                elif outcome is Outcome.NON_MONOTONIC:
+                    outcomes[k] = OUT_NONMONO
+                k += 1
+                if k - i >= at_least and outcome is Outcome.UPDATE and self._split_clean():
+                    break
+            i = k
+        if ut:
+            parts.append((np.array(ut, np.int64), np.array(ul, np.int64), np.array(ur, np.int64)))
+        if parts:
+            tt, ll, rr = (np.concatenate(c) for c in zip(*parts, strict=True))
+        else:
+            tt = ll = rr = np.empty(0, np.int64)
+        res = self._integrate_batch(tt, ll, rr)
         res.frame_outcomes = outcomes
         return res
+
+    def _split_clean(self) -> bool:
+        """Started, with nothing pending and no glitch candidate on either side."""
+        a, b = self._sides
+        return (
+            self._started
+            and a.pend_raw is None
+            and b.pend_raw is None
+            and a.cand_raw is None
+            and b.cand_raw is None
+        )
+
+    def _split_vector(
+        self, s: IntArray, t: IntArray, r: IntArray
+    ) -> tuple[int, tuple[IntArray, IntArray, IntArray] | None, bool]:
+        """:meth:`_gate_side` over frames from a clean state, as arrays.
+
+        From a clean state, an update forms at each frame whose side differs from the
+        frame before it, except right after an update (that frame only starts the next
+        pair): within every run of consecutive side changes, the first, third, … change.
+        An update pairs its frame with the one before; each frame is gated against its
+        side's values at the last update before it.  Returns (frames taken: up to the
+        last update before the first frame that fails the gate, or that is pending at
+        the end; their updates as (t, n_l, n_r), or None; whether a frame failed).
+        """
+        m = t.shape[0]
+        ok = np.ones(m, bool)
+        sides = self._sides
+        for x in (0, 1):
+            idx = np.flatnonzero(s == x)
+            if idx.shape[0]:
+                tx = t[idx]
+                prev_ok = np.empty(idx.shape[0], bool)
+                last = sides[x].last_t
+                prev_ok[0] = last is None or int(tx[0]) > last
+                prev_ok[1:] = tx[1:] > tx[:-1]
+                ok[idx] = prev_ok
+        change = np.flatnonzero(s[1:] != s[:-1]) + 1
+        if change.shape[0]:
+            first = np.ones(change.shape[0], bool)
+            first[1:] = np.diff(change) != 1
+            starts = np.flatnonzero(first)
+            rank = np.arange(change.shape[0]) - starts[np.cumsum(first) - 1]
+            upd = change[rank % 2 == 0]
+        else:
+            upd = change
+        left_is_u = s[upd] == 0
+        raw_l = np.where(left_is_u, r[upd], r[upd - 1])
+        raw_r = np.where(left_is_u, r[upd - 1], r[upd])
+        t_l = np.where(left_is_u, t[upd], t[upd - 1])
+        t_r = np.where(left_is_u, t[upd - 1], t[upd])
+        a, b = sides
+        base_l = np.concatenate(([a.base_raw], raw_l))
+        base_r = np.concatenate(([b.base_raw], raw_r))
+        bt_l = np.concatenate(([a.base_t], t_l))
+        bt_r = np.concatenate(([b.base_t], t_r))
+        k = np.searchsorted(upd, np.arange(m), side="left")  # updates before each frame
+        is_l = s == 0
+        base = np.where(is_l, base_l[k], base_r[k])
+        dt = t - np.where(is_l, bt_l[k], bt_r[k])
+        inc = wrap_increment_batch(r, base, self._bits)
+        lim = _glitch_limit_batch(self._vmax, dt, self.cycle_us, self._step)
+        ok &= np.abs(inc) <= lim
+        ok &= (s == 0) | (s == 1)
+        bad = np.flatnonzero(~ok)
+        failed = bad.shape[0] > 0
+        end = int(bad[0]) if failed else m
+        nu = int(np.searchsorted(upd, end, side="left"))  # the updates before ``end``
+        if nu == 0:
+            return 0, None, failed
+        u_last = int(upd[nu - 1])
+        taken = u_last + 1
+        for x, side in ((0, a), (1, b)):
+            idx = np.flatnonzero(s[:taken] == x)
+            if idx.shape[0]:
+                side.last_t = int(t[idx[-1]])
+        n_l = wrap_increment_batch(raw_l[:nu], base_l[:nu], self._bits)
+        n_r = wrap_increment_batch(raw_r[:nu], base_r[:nu], self._bits)
+        a.base_raw, a.base_t = int(raw_l[nu - 1]), int(t_l[nu - 1])
+        b.base_raw, b.base_t = int(raw_r[nu - 1]), int(t_r[nu - 1])
+        return taken, (np.maximum(t_l[:nu], t_r[:nu]), n_l, n_r), failed
 
 
 def _as_int64_raw(raw: npt.ArrayLike) -> IntArray:
