@@ -46,7 +46,12 @@ ROOT = Path(__file__).resolve().parent.parent
 # the whole session, subprocesses included.
 STATE_HOME = Path(tempfile.mkdtemp(prefix="candrive-test-state-"))
 os.environ["XDG_STATE_HOME"] = str(STATE_HOME)
-# nor the user's cache (``candrive replay`` caches role maps there)
+# nor the user's cache (``candrive replay`` caches role maps there); the VM runner's
+# prepared kernel and images stay where its README puts them
+os.environ.setdefault(
+    "CANDRIVE_VM_CACHE",
+    str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "candrive-vm"),
+)
 CACHE_HOME = Path(tempfile.mkdtemp(prefix="candrive-test-cache-"))
 os.environ["XDG_CACHE_HOME"] = str(CACHE_HOME)
 os.environ.pop("STATE_DIRECTORY", None)
