@@ -214,7 +214,15 @@ def test_overlong_line_is_skipped_to_its_end() -> None:
 
 
 @pytest.mark.parametrize(
-    "stamp", ["18446744073710.000000", "10000000000000.000000", "1e300", "inf", "9007199255.0"]
+    "stamp",
+    [
+        "18446744073710.000000",
+        "10000000000000.000000",
+        "1e300",
+        "inf",
+        "9007199255.0",
+        "9007199254.740991",  # 2**53 − 1 µs exactly, which rounds up to 2**53 as a float
+    ],
 )
 def test_timestamps_that_do_not_fit_are_malformed_on_both_parsers(stamp: str) -> None:
     line = f"({stamp}) can0 100#E8030000E8030000"

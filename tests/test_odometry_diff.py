@@ -419,6 +419,41 @@ def test_split_batch_gates_as_frame_by_frame(
     assert got_out == [code.get(o, 0) for o in ref_out]
     for name in ("updates", "glitches", "non_monotonic", "counter_resets", "gaps"):
         assert getattr(b.stats, name) == getattr(ref.stats, name), name
+
+    def state(side: object) -> tuple[object, ...]:
+        # a pending or candidate time means nothing without its value
+        g = side.__getattribute__
+        pend = (g("pend_raw"), g("pend_t")) if g("pend_raw") is not None else None
+        cand = (g("cand_raw"), g("cand_t")) if g("cand_raw") is not None else None
+        return (g("base_raw"), g("base_t"), g("last_t"), pend, cand)
+
     for sa, sb in zip(ref._sides, b._sides, strict=True):
-        assert [getattr(sa, f) for f in sa.__slots__] == [getattr(sb, f) for f in sb.__slots__]
+        assert state(sa) == state(sb)
     assert close(b.pose, ref.pose, 1e-9)
+
+
+def test_a_64_bit_counter_jumping_by_2_63_is_a_glitch_in_both_batch_gates() -> None:
+    """abs(−2**63) is negative in int64: the batch gates compare with ±limit instead, so
+    the jump is the glitch the per-frame gate finds (one message and two)."""
+    t = [10_000 * k for k in range(1, 12)]
+    left = [100 * k for k in range(1, 12)]
+    right = [100 * k for k in range(1, 12)]
+    left[6] = left[5] - (1 << 63)  # an increment of exactly −2**63 from the frame before
+    one, ref = make(bits=64), make(bits=64)
+    for a, b, c in zip(t, left, right, strict=True):
+        ref.feed(a, b, c)
+    res = one.feed_batch(t, left, right)
+    assert ref.stats.glitches == one.stats.glitches >= 1
+    assert res.t_us.shape[0] == ref.stats.updates and close(one.pose, ref.pose, 1e-9)
+    sides, ts, raws = [], [], []
+    for a, b, c in zip(t, left, right, strict=True):
+        sides += [0, 1]
+        ts += [a, a + 1]
+        raws += [b, c]
+    sides, ts, raws = sides * 8, [x + 200_000 * (k // 22) for k, x in enumerate(ts * 8)], raws * 8
+    two, ref2 = make(split=True, bits=64), make(split=True, bits=64)
+    for s, a, r in zip(sides, ts, raws, strict=True):
+        ref2.feed_side(s, a, r)
+    two.feed_split_batch(sides, ts, raws)
+    assert ref2.stats.glitches == two.stats.glitches >= 1
+    assert two.stats.updates == ref2.stats.updates and close(two.pose, ref2.pose, 1e-9)

@@ -3,8 +3,10 @@ cached ``candrive replay`` that imports neither cantools nor python-can."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -14,7 +16,7 @@ import pytest
 
 from candrive.codec import rolecache
 from candrive.codec.rolemap import RoleMap
-from candrive.codec.roles import load_dbc, load_roles
+from candrive.codec.roles import load_codec, load_dbc, load_roles
 from candrive.config import Config
 from candrive.configfile import load_config
 from tests.conftest import ROOT
@@ -97,19 +99,63 @@ def test_a_hit_builds_nothing_and_every_input_change_misses(
     assert build.calls == 3
 
 
+def _signed(key: str, body: str) -> str:
+    """A cache file's text as rolecache writes it: key, SHA-256 of the body, body."""
+    return f"{key}\n{hashlib.sha256(body.encode()).hexdigest()}\n{body}"
+
+
 def test_a_bad_cache_file_is_a_miss_and_is_rewritten(cache_home: Path) -> None:
     cfg = load_config(ROOT / "config" / "diffdrive.yaml")
     build = Counting()
     good = rolecache.cached_roles(cfg, build)
     (path,) = cache_home.glob("candrive/roles-*.json")
-    doc = json.loads(path.read_text())
-    hostile = json.dumps({"key": doc["key"], "roles": {"$": "Popen", "args": "rm -rf ~"}})
-    for content in ("", "{", "[]", '{"key": 1}', hostile, "\0" * 100):
+    key, digest, body = path.read_text().split("\n", 2)
+    assert digest == hashlib.sha256(body.encode()).hexdigest()
+    damaged = body.replace('"length":8', '"length":7', 1)
+    assert damaged != body
+    bad = [
+        "",
+        "{",
+        f"{key}\n",
+        f"{key}\n{digest}\n[]",
+        f"{key}\n{digest}\n{damaged}",  # damaged: the digest no longer matches
+        _signed(key, json.dumps({"$": "Popen", "args": "rm -rf ~"})),
+        _signed(key, "[]"),
+        _signed("0" * 64, body),  # another key's
+        "\0" * 100,
+    ]
+    for content in bad:
         path.write_text(content)
         assert rolecache.cached_roles(cfg, build) == good
-    assert build.calls == 7
-    assert json.loads(path.read_text())["key"] == doc["key"]  # rewritten
-    assert rolecache.cached_roles(cfg, build) == good and build.calls == 7
+    assert build.calls == 1 + len(bad)
+    assert path.read_text() == _signed(key, body)  # rewritten
+    assert rolecache.cached_roles(cfg, build) == good and build.calls == 1 + len(bad)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("length", '"x"'), ("length", "100000"), ("feedback_cycle_s", '"abc"'), ("roles", None)],
+)
+def test_a_cache_file_the_codec_refuses_is_read_anew(
+    cache_home: Path, field: str, value: str | None
+) -> None:
+    """Even a well-formed file whose values no DBC gave (its digest made to match) never
+    ends a replay: the codec refuses it, and the DBC is read again and cached."""
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    want = load_codec(cfg, cached=True)
+    (path,) = cache_home.glob("candrive/roles-*.json")
+    key, _, body = path.read_text().split("\n", 2)
+    if value is None:
+        doc = json.loads(body)
+        doc[field] = {"$map": []}
+        forged = json.dumps(doc)
+    else:
+        forged = re.sub(rf'"{field}":[^,}}]+', f'"{field}":{value}', body, count=1)
+    assert forged != body
+    path.write_text(_signed(key, forged))
+    got = load_codec(cfg, cached=True)
+    assert got.roles == want.roles
+    assert path.read_text() == _signed(key, body)
 
 
 def test_without_a_writable_cache_replay_still_works(

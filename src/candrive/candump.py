@@ -334,11 +334,13 @@ def contract_us(exact_us: I64) -> tuple[I64, BoolA]:
 
     ``exact_us / 1e6`` in float64 is the correctly rounded double of the decimal string,
     exactly what ``float()`` gives, as long as ``exact_us`` itself is exact (< 2**53);
-    beyond that (the year 2255) lines go to the per-line parser.
+    beyond that (the year 2255) lines go to the per-line parser, as do those whose
+    rounded µs leave the range :func:`timestamp_us` accepts (2**53 − 1 µs rounds up).
     """
-    ok = exact_us < (1 << 53)
     t = exact_us.astype(np.float64) / 1e6
-    return np.rint(t * 1e6).astype(np.int64), np.asarray(ok, dtype=bool)
+    us = np.rint(t * 1e6)
+    ok = (exact_us < (1 << 53)) & (np.abs(us) <= MAX_ABS_T_US)
+    return us.astype(np.int64), np.asarray(ok, dtype=bool)
 
 
 def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> ParsedChunk:

@@ -598,7 +598,8 @@ class DiffOdometry:
         lim = _glitch_limit_batch(self._vmax, dt, self.cycle_us, self._step)
         ok = np.empty(n, bool)
         ok[0] = False  # frame 0 is checked against the carried-over state
-        ok[1:] = (dt > 0) & (np.abs(dl) <= lim) & (np.abs(dr) <= lim)
+        # ±lim, not abs(): abs(−2**63) is negative in int64 (a 64-bit counter's jump)
+        ok[1:] = (dt > 0) & (dl <= lim) & (dl >= -lim) & (dr <= lim) & (dr >= -lim)
         inc_l[1:] = dl
         inc_r[1:] = dr
         is_update[1:] = ok[1:]
@@ -663,6 +664,7 @@ class DiffOdometry:
         gate = self._gate_side
         i = 0
         window = _SPLIT_WINDOW_MIN
+        backoff = _SPLIT_SCALAR_AFTER_FAILURE
         while i < n:
             if self._split_clean() and n - i >= _SPLIT_WINDOW_MIN:
                 if ut:
@@ -676,7 +678,12 @@ class DiffOdometry:
                     parts.append(upd)
                 i += done
                 window = _SPLIT_WINDOW_MIN if failed else min(2 * window, _SPLIT_WINDOW_MAX)
-                at_least = _SPLIT_SCALAR_AFTER_FAILURE if failed else 0
+                # frames one by one after a failure, twice as many after each failure in a
+                # row: a stream that glitches often is gated frame by frame, as it must be
+                at_least = backoff if failed else 0
+                backoff = (
+                    min(2 * backoff, _SPLIT_WINDOW_MAX) if failed else _SPLIT_SCALAR_AFTER_FAILURE
+                )
             else:
                 at_least = 0
             # per frame until the state is clean again (and some frames after a failure)
@@ -766,7 +773,7 @@ class DiffOdometry:
         dt = t - np.where(is_l, bt_l[k], bt_r[k])
         inc = wrap_increment_batch(r, base, self._bits)
         lim = _glitch_limit_batch(self._vmax, dt, self.cycle_us, self._step)
-        ok &= np.abs(inc) <= lim
+        ok &= (inc <= lim) & (inc >= -lim)  # not abs(): abs(−2**63) < 0 in int64
         ok &= (s == 0) | (s == 1)
         bad = np.flatnonzero(~ok)
         failed = bad.shape[0] > 0

@@ -6,23 +6,31 @@ data (:mod:`candrive.codec.rolemap`), so it is written once as JSON and read bac
 whenever the same config, the same DBC files and the same candrive ask for it again.
 
 The key is a SHA-256 of the config as parsed, the name and bytes of every DBC file and
-candrive's own source files (their names, sizes and modification times), so any change
-to any of them misses.  A cache file that
-cannot be read or decoded, for whatever reason, is a miss too: the DBC files are read
-again and the file rewritten.  Only the types of a role map are ever built from a
-cache file (no pickle).  Where the cache directory cannot be written, nothing is
+the source files of candrive and of cantools (their names, sizes and modification
+times), so any change to any of them misses.  A file holds its key, a SHA-256 of its
+content and the content; a file that cannot be read, whose digest does not match or
+that does not decode, for whatever reason, is a miss too: the DBC files are read again
+and the file rewritten.  Only the types of a role map are ever built from a cache file
+(no pickle), and a role map from the cache that the codec refuses is read anew from the
+DBC (:func:`candrive.codec.roles.load_codec`).  The digest catches a damaged file, not a
+forged one: the directory is the user's own (mode 0700), like the config.  Where the
+cache directory cannot be written, nothing is
 cached.  The directory is ``$XDG_CACHE_HOME/candrive`` (``~/.cache/candrive``); it
 holds at most :data:`MAX_ENTRIES` files.
 """
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import functools
 import hashlib
+import importlib.util
 import json
 import os
 import tempfile
+import types
+import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -55,7 +63,7 @@ def cached_roles(cfg: Config, build: Callable[[Config], RoleMap]) -> RoleMap:
         return build(cfg)  # a DBC that cannot be read: build() says why
     path = cache_dir() / f"roles-{key}.json"
     hit = _read(path, key)
-    if hit is not None:
+    if hit is not None and _fits(hit, cfg):
         return hit
     roles = build(cfg)
     _write(path, key, roles)
@@ -67,14 +75,20 @@ def cached_roles(cfg: Config, build: Callable[[Config], RoleMap]) -> RoleMap:
 
 @functools.cache
 def _source_digest() -> str:
-    """A digest of candrive's own source files (name, size and modification time of
-    each, reading them would cost more than the cache saves): a role map depends on the
-    code that built it."""
+    """A digest of the source files of candrive and of cantools (name, size and
+    modification time of each; reading them would cost more than the cache saves): a
+    role map depends on the code that built it.  cantools is found without importing
+    it."""
     h = hashlib.sha256(__version__.encode())
-    root = Path(__file__).resolve().parent.parent
-    for p in sorted(root.rglob("*.py")):
-        st = p.stat()
-        h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+    roots = [Path(__file__).resolve().parent.parent]
+    spec = importlib.util.find_spec("cantools")
+    if spec is not None and spec.origin is not None:
+        roots.append(Path(spec.origin).resolve().parent)
+    for root in roots:
+        h.update(f"{root.name}\0".encode())
+        for p in sorted(root.rglob("*.py")):
+            st = p.stat()
+            h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
     return h.hexdigest()
 
 
@@ -122,10 +136,14 @@ def decode(data: Any) -> Any:
         if "$" in data:  # a KeyError for an unknown type
             name = data["$"]
             cls = _TYPES[name]
-            names = {f.name for f in dataclasses.fields(cls)}
-            if set(data) != names | {"$"}:
+            hints = _hints(cls)
+            if set(data) != set(hints) | {"$"}:
                 raise ValueError(f"fields of {name} differ")
-            return cls(**{k: decode(data[k]) for k in names})
+            values = {k: decode(data[k]) for k in hints}
+            for k, v in values.items():
+                if not _conforms(v, hints[k]):
+                    raise TypeError(f"{name}.{k}: {type(v).__name__} is not {hints[k]}")
+            return cls(**values)
         (tag, value), *rest = data.items()
         if rest:
             raise ValueError("one tag per object")
@@ -141,27 +159,90 @@ def decode(data: Any) -> Any:
     return data
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _conforms(value: Any, tp: Any) -> bool:
+    """``value`` has the annotated type ``tp`` (the few forms a role map's types use:
+    a float may be an int, as cantools and YAML give them)."""
+    if tp is Any:
+        return True
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (types.UnionType, typing.Union):
+        return any(_conforms(value, a) for a in args)
+    if origin is tuple:
+        return isinstance(value, tuple) and all(_conforms(v, args[0]) for v in value)
+    if origin in (Mapping, collections.abc.Mapping, dict):
+        return isinstance(value, Mapping) and all(
+            _conforms(k, args[0]) and _conforms(v, args[1]) for k, v in value.items()
+        )
+    if origin is collections.abc.Callable:
+        return callable(value)
+    if tp is type(None):
+        return value is None
+    if tp is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, tp)
+
+
 def _read(path: Path, key: str) -> RoleMap | None:
+    """The role map in a cache file: line 1 its key, line 2 the SHA-256 of the rest."""
     try:
-        doc = json.loads(read_regular(path, MAX_FILE_BYTES, "cache file"))
-        if not isinstance(doc, dict) or doc.get("key") != key:
+        raw = read_regular(path, MAX_FILE_BYTES, "cache file")
+        head, digest, body = raw.split(b"\n", 2)
+        if head.decode("ascii") != key or digest.decode("ascii") != _digest(body):
             return None
-        roles = decode(doc["roles"])
+        roles = decode(json.loads(body))
     except (OSError, CandriveError, ValueError, TypeError, KeyError, RecursionError):
         return None
     return roles if isinstance(roles, RoleMap) else None
 
 
+def _fits(roles: RoleMap, cfg: Config) -> bool:
+    """What the role map holds of the config itself is the config's, and its payload
+    and signal lengths are ones a DBC can give (they size the decoders)."""
+    return (
+        roles.config_path == cfg.path
+        and roles.dbc_files == cfg.can.dbc
+        and roles.node == cfg.can.node
+        and roles.kind == cfg.kind
+        and all(
+            0 <= r.message.length <= 64
+            and all(0 < s.length <= 64 and 0 <= s.start < 512 for s in r.message.signals)
+            for r in roles.roles.values()
+        )
+    )
+
+
+def _digest(body: bytes) -> str:
+    return hashlib.sha256(body).hexdigest()
+
+
+def store(cfg: Config, roles: RoleMap) -> None:
+    """Cache ``roles`` as ``cfg``'s (after the codec refused what the cache held)."""
+    try:
+        key = _key(cfg)
+    except (OSError, CandriveError):
+        return
+    _write(cache_dir() / f"roles-{key}.json", key, roles)
+
+
 def _write(path: Path, key: str, roles: RoleMap) -> None:
     try:
-        text = json.dumps({"key": key, "roles": encode(roles)}, separators=(",", ":"))
+        body = json.dumps(encode(roles), separators=(",", ":")).encode()
     except TypeError:
         return  # nothing that cannot be read back exactly is cached
+    text = f"{key}\n{_digest(body)}\n".encode() + body
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".roles-", dir=path.parent)
         try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
+            with os.fdopen(fd, "wb") as f:
                 f.write(text)
             os.replace(tmp, path)
         except BaseException:

@@ -42,9 +42,16 @@ def load_codec(cfg: Config, cached: bool = False) -> Codec:
     ``cached``, the role map comes from the cache when the config, its DBC files and
     candrive are unchanged (:mod:`candrive.codec.rolecache`)."""
     if cached:
-        from candrive.codec.rolecache import cached_roles  # imports this module
+        from candrive.codec import rolecache  # imports this module
 
-        return Codec(cfg, cached_roles(cfg, load_roles))
+        roles = rolecache.cached_roles(cfg, load_roles)
+        try:
+            return Codec(cfg, roles)
+        except Exception:  # a cache file that decodes but holds what no DBC gave: anew
+            roles = load_roles(cfg)
+            codec = Codec(cfg, roles)  # a config error is raised here, as uncached
+            rolecache.store(cfg, roles)
+            return codec
     return Codec(cfg, load_roles(cfg))
 
 
