@@ -86,10 +86,24 @@ def _source_digest() -> str:
         roots.append(Path(spec.origin).resolve().parent)
     for root in roots:
         h.update(f"{root.name}\0".encode())
-        for p in sorted(root.rglob("*.py")):
-            st = p.stat()
-            h.update(f"{p.relative_to(root)}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+        for line in sorted(_py_stats(str(root), "")):
+            h.update(line.encode())
     return h.hexdigest()
+
+
+def _py_stats(directory: str, rel: str) -> list[str]:
+    """ "name size mtime" of every .py file under ``directory`` (os.scandir: its entries
+    carry their type, so only the .py files are stat'ed)."""
+    out: list[str] = []
+    with os.scandir(directory) as it:
+        for e in it:
+            if e.is_dir(follow_symlinks=False):
+                if e.name != "__pycache__":
+                    out.extend(_py_stats(e.path, f"{rel}{e.name}/"))
+            elif e.name.endswith(".py"):
+                st = e.stat()
+                out.append(f"{rel}{e.name}\0{st.st_size}\0{st.st_mtime_ns}\0")
+    return out
 
 
 def _key(cfg: Config) -> str:
@@ -136,13 +150,14 @@ def decode(data: Any) -> Any:
         if "$" in data:  # a KeyError for an unknown type
             name = data["$"]
             cls = _TYPES[name]
-            hints = _hints(cls)
-            if set(data) != set(hints) | {"$"}:
+            checks = _checks(cls)
+            if len(data) != len(checks) + 1:
                 raise ValueError(f"fields of {name} differ")
-            values = {k: decode(data[k]) for k in hints}
-            for k, v in values.items():
-                if not _conforms(v, hints[k]):
-                    raise TypeError(f"{name}.{k}: {type(v).__name__} is not {hints[k]}")
+            values = {}
+            for k, ok in checks.items():
+                v = values[k] = decode(data[k])
+                if not ok(v):
+                    raise TypeError(f"{name}.{k}: {type(v).__name__}")
             return cls(**values)
         (tag, value), *rest = data.items()
         if rest:
@@ -160,34 +175,37 @@ def decode(data: Any) -> Any:
 
 
 @functools.cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+def _checks(cls: type) -> dict[str, Callable[[Any], bool]]:
+    """Per field of a dataclass, a test that a value has its annotated type."""
+    return {k: _check(tp) for k, tp in typing.get_type_hints(cls).items()}
 
 
-def _conforms(value: Any, tp: Any) -> bool:
-    """``value`` has the annotated type ``tp`` (the few forms a role map's types use:
-    a float may be an int, as cantools and YAML give them)."""
-    if tp is Any:
-        return True
+def _check(tp: Any) -> Callable[[Any], bool]:
+    """A test for the annotated type ``tp``, in the few forms a role map's types use (a
+    float may be an int, as cantools and YAML give them; nested dataclasses were checked
+    as they were built)."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if tp is Any:
+        return lambda v: True
     if origin in (types.UnionType, typing.Union):
-        return any(_conforms(value, a) for a in args)
+        alts = [_check(a) for a in args]
+        return lambda v: any(ok(v) for ok in alts)
     if origin is tuple:
-        return isinstance(value, tuple) and all(_conforms(v, args[0]) for v in value)
+        item = _check(args[0])
+        return lambda v: isinstance(v, tuple) and all(item(x) for x in v)
     if origin in (Mapping, collections.abc.Mapping, dict):
-        return isinstance(value, Mapping) and all(
-            _conforms(k, args[0]) and _conforms(v, args[1]) for k, v in value.items()
-        )
+        key, val = _check(args[0]), _check(args[1])
+        return lambda v: isinstance(v, Mapping) and all(key(a) and val(b) for a, b in v.items())
     if origin is collections.abc.Callable:
-        return callable(value)
+        return callable
     if tp is type(None):
-        return value is None
+        return lambda v: v is None
     if tp is float:
-        return isinstance(value, int | float) and not isinstance(value, bool)
+        return lambda v: isinstance(v, int | float) and not isinstance(v, bool)
     if tp is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    return isinstance(value, tp)
+        return lambda v: isinstance(v, int) and not isinstance(v, bool)
+    return lambda v: isinstance(v, tp)
 
 
 def _read(path: Path, key: str) -> RoleMap | None:
