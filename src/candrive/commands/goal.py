@@ -8,11 +8,12 @@ import argparse
 import math
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from candrive.busclient import Telemetry, flag_names, state_name
 from candrive.commands._common import UsageError, add_common, open_client, parse_pose, send_or_fail
-from candrive.control.supervisor import Fault, State, Warn
+
+if TYPE_CHECKING:  # imported when a goal is waited for, not with the CLI
+    from candrive.busclient import Telemetry
 
 STATUS_WAIT_S = 1.5  # for the first DRIVE_STATUS, before sending
 IGNORED_AFTER_S = 0.5  # ARRIVED this long after sending, counter unchanged: ours was ignored
@@ -57,6 +58,9 @@ def _bus(client: Any) -> str:
 
 
 def _wait(client: Any, x: float, y: float, th: float, timeout: float) -> int:
+    from candrive.busclient import Telemetry, flag_names, state_name
+    from candrive.control.supervisor import Fault, State, Warn
+
     tel = Telemetry(client.decoder)
     tty = sys.stdout.isatty()
     # the goal counter before ours, so that an earlier arrival is not taken for ours

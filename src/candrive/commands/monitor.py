@@ -19,9 +19,7 @@ import sys
 import time
 from typing import Any
 
-from candrive.busclient import Telemetry, flag_names, state_name
 from candrive.commands._common import UsageError, add_common, open_client, parse_pose
-from candrive.control.supervisor import Fault, Warn
 from candrive.frames import HostCommand
 
 KEYS = {"c": HostCommand.CANCEL, "e": HostCommand.ESTOP, "x": HostCommand.CLEAR_FAULT}
@@ -59,6 +57,8 @@ class View:
     """The telemetry of one bus and how to show it."""
 
     def __init__(self, client: Any) -> None:
+        from candrive.busclient import Telemetry
+
         self.client = client
         self.tel = Telemetry(client.decoder)
         codec = client.codec
@@ -118,6 +118,9 @@ class View:
 
     # ------------------------------------------------------------------ lines
     def lines(self, now: float) -> list[str]:
+        from candrive.busclient import flag_names, state_name
+        from candrive.control.supervisor import Fault, Warn
+
         """The screen, as lines of at most 80 characters."""
         t = self.tel
         p = self.client
@@ -158,6 +161,9 @@ class View:
         return [line[:79] for line in out]
 
     def line(self, now: float) -> str:
+        from candrive.busclient import flag_names, state_name
+        from candrive.control.supervisor import Fault, Warn
+
         """The one-line form (``--plain``)."""
         t = self.tel
         th = t.get("pose_theta")
