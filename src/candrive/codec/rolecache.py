@@ -1,7 +1,7 @@
 """A cache of role maps, so that a short ``candrive replay`` does not pay for cantools.
 
 Reading the DBC files takes cantools, and cantools imports python-can: together about
-0.1 CPU-s of start-up, more than the replay of a 100 000-frame log.  A role map is plain
+0.1 CPU-s of start-up, as much as the replay of 300 000 frames.  A role map is plain
 data (:mod:`candrive.codec.rolemap`), so it is written once as JSON and read back
 whenever the same config, the same DBC files and the same candrive ask for it again.
 
