@@ -485,9 +485,6 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
     )
 
 
-_MAX_LAYOUTS = 8
-
-
 @dataclass(slots=True)
 class ChunkParts:
     """The lines of a chunk in parts, each of one template (or the general parser's):
@@ -522,7 +519,7 @@ def parse_chunk_parts(
 
     Lines are grouped by width; each of the most common widths learns a template from
     its first line (:func:`_template`) and parses every line that fits it
-    (:func:`_parse_template`), up to four templates per width.  The rest go through
+    (:func:`_parse_template`), up to three templates per width.  The rest go through
     :func:`_parse_general`.  The lines of a template part whose (ID, extended) is in
     ``pinned`` make a part of their own (``one_id``).
     """

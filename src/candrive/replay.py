@@ -5,9 +5,10 @@ Two paths, one answer:
 * the reference path reads any format (:mod:`candrive.logreaders`) and feeds every
   frame through :class:`~candrive.intake.Intake`, exactly as the daemon does;
 * the fast path, for candump ``-L`` text, works in blocks of whole lines so memory
-  stays flat: parse (:func:`candrive.candump.parse_chunk`) → classify and decode
-  (:class:`ArrayClassifier`: the codec's one order of the frame classes) → interleave
-  → ingest (the odometry's batch methods).
+  stays flat: parse in parts (:func:`candrive.candump.parse_chunk_parts`) → classify
+  and decode each part (:class:`ArrayClassifier`: the codec's one order of the frame
+  classes) → interleave feedback and events in line order → ingest (the odometry's
+  batch methods).
   Command inputs (SET_POSE, RESET_POSE, goals) and lines the bulk parser does not take
   go through the same per-frame code at their place in the stream, so the state never
   diverges; lines the per-line parser had to read are counted as ``fallback_frames``.
