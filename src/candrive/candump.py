@@ -285,6 +285,30 @@ class ParsedChunk:
     ends: I64  # end offset (exclusive, without CR/LF)
     one_id: bool = False  # every row has the same ID, flags and length (a pinned template)
 
+    def take(self, rows: I64 | BoolA, one_id: bool = False, one_shape: bool = False) -> ParsedChunk:
+        """These rows of the parsed lines (``rows``: indices, or a boolean mask).  With
+        ``one_shape`` (a template's part: flags, length and channel alike in every row)
+        those columns are cut, not gathered."""
+        if rows.dtype == np.bool_:
+            rows = np.flatnonzero(rows)
+        same: Any = slice(rows.shape[0]) if one_shape else rows
+        return ParsedChunk(
+            line_index=self.line_index[rows],
+            t_us=self.t_us[rows],
+            can_id=self.can_id[rows],
+            extended=self.extended[same],
+            remote=self.remote[same],
+            fd=self.fd[same],
+            dlc=self.dlc[same],
+            data=take_rows(self.data, rows),
+            channel_ok=self.channel_ok[same],
+            slow_lines=self.slow_lines,
+            nlines=self.nlines,
+            starts=self.starts,
+            ends=self.ends,
+            one_id=one_id,
+        )
+
 
 def _per_line_positions(
     a: U8, starts: I64, ends: I64, char: int, max_per_line: int
@@ -866,35 +890,13 @@ def _split_pinned(pc: ParsedChunk, pinned: frozenset[tuple[int, bool]]) -> list[
         if rest is None and rows.all():
             pc.one_id = True
             return [pc]
-        out.append(_rows_of(pc, np.flatnonzero(rows), one_id=True))
+        out.append(pc.take(rows, one_id=True, one_shape=True))
         rest = ~rows if rest is None else rest & ~rows
     if rest is None:
         return [pc]
     if rest.any():
-        out.append(_rows_of(pc, np.flatnonzero(rest), one_id=False))
+        out.append(pc.take(rest, one_shape=True))
     return out
-
-
-def _rows_of(pc: ParsedChunk, rows: I64, one_id: bool) -> ParsedChunk:
-    """Some rows of a template's part (its flags, length and channel are the same in
-    every row)."""
-    k = rows.shape[0]
-    return ParsedChunk(
-        line_index=pc.line_index[rows],
-        t_us=pc.t_us[rows],
-        can_id=pc.can_id[rows],
-        extended=pc.extended[:k],
-        remote=pc.remote[:k],
-        fd=pc.fd[:k],
-        dlc=pc.dlc[:k],
-        data=take_rows(pc.data, rows),
-        channel_ok=pc.channel_ok[:k],
-        slow_lines=pc.slow_lines,
-        nlines=pc.nlines,
-        starts=pc.starts,
-        ends=pc.ends,
-        one_id=one_id,
-    )
 
 
 def merge_parts(parts: list[ParsedChunk], n: int, starts: I64, ends: I64) -> ParsedChunk:

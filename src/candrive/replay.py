@@ -82,7 +82,6 @@ def _load_orjson() -> Any:
     return orjson
 
 
-_NO_SLOW = (np.empty(0, np.int64), 0, np.empty(0, np.int64), np.empty(0, np.int64))
 CHUNK_BYTES = 1 << 20  # measured: arrays of ~20 000 lines stay in cache (bench/bench_replay.py)
 
 
@@ -415,7 +414,7 @@ class Replayer:
         self._want = None if opts.log_channel is None else channel_key(opts.log_channel)
         self._classifier: ArrayClassifier | None = None
         # feedback IDs: a line of one parses against a template with the ID fixed
-        self._pinned = frozenset(codec.feedback_keys)
+        self._pinned = codec.feedback_keys
 
     # --------------------------------------------------------------- events
     def _apply_input(self, payload: Any) -> None:
@@ -510,15 +509,10 @@ class Replayer:
         fb: list[tuple[Any, ...]] = []  # per part: lines, t, p0, p1 of its feedback
         events: list[tuple[int, int, int]] = []  # (line, part, row) of command inputs
         for k, pc in enumerate(cp.parts):
+            if self._want is not None and not pc.channel_ok.all():
+                cp.parts[k] = pc = pc.take(pc.channel_ok)
             li, t, dlc, data = pc.line_index, pc.t_us, pc.dlc, pc.data
             cid, ext, fd, remote = pc.can_id, pc.extended, pc.fd, pc.remote
-            if self._want is not None and not pc.channel_ok.all():
-                keep = pc.channel_ok
-                li, t, dlc, data = li[keep], t[keep], dlc[keep], data[keep]
-                cid, ext, fd, remote = cid[keep], ext[keep], fd[keep], remote[keep]
-                cp.parts[k] = pc = ParsedChunk(
-                    li, t, cid, ext, remote, fd, dlc, data, pc.channel_ok[keep], *_NO_SLOW
-                )
             if li.shape[0] == 0:
                 continue
             if pc.one_id:
