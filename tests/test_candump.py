@@ -361,3 +361,84 @@ def test_parts_with_pinned_ids_are_the_same_lines(
             assert (pc.can_id == key[0]).all() and (pc.extended == key[1]).all()
             for name in ("remote", "fd", "dlc", "channel_ok"):
                 assert (getattr(pc, name) == getattr(pc, name)[0]).all(), name
+
+
+def _agrees_with_reference(lines: list[str], pinned: frozenset[tuple[int, bool]]) -> None:
+    """Every line parses in bulk (none left to the line parser), as the reference does."""
+    buf = "".join(ln + "\n" for ln in lines).encode()
+    cp = parse_chunk_parts(buf, None, pinned)
+    pc = merge_parts(cp.parts, cp.nlines, cp.starts, cp.ends)
+    assert cp.slow_lines.shape[0] == 0 and pc.line_index.tolist() == list(range(len(lines)))
+    for k, line in enumerate(lines):
+        m = parse_candump_line(line)
+        assert m is not None
+        assert int(pc.t_us[k]) == round(m.timestamp * 1e6), line
+        assert int(pc.can_id[k]) == m.arbitration_id, line
+        assert bytes(pc.data[k, : m.dlc]) == bytes(m.data) and int(pc.dlc[k]) == m.dlc, line
+
+
+def test_templates_fix_shared_seconds_digits_and_pinned_ids() -> None:
+    """The seconds digits that a block's first and last lines share, and the digits of a
+    pinned ID, are fixed bytes of a template: lines that differ there (a time step back
+    across a digit, another ID of the same width) go to another template and still
+    parse as the reference does; a pinned ID's template makes a part of its own."""
+    rng = random.Random(11)
+    lines = []
+    t = 1_765_509_990_000_000
+    for k in range(3000):
+        t += rng.choice([10_000, 1_000, 0])
+        if k == 1500:
+            t -= 20_000_000  # back across the 10 s digit, later forward again
+        ident = rng.choice([0x100, 0x100, 0x100, 0x101, 0x2A0])
+        lines.append(f"({t // 10**6}.{t % 10**6:06d}) can0 {ident:03X}#{rng.getrandbits(64):016X}")
+    pinned = frozenset({(0x100, False), (0x101, False)})
+    _agrees_with_reference(lines, pinned)
+    buf = "".join(ln + "\n" for ln in lines).encode()
+    cp = parse_chunk_parts(buf, None, pinned)
+    one = [pc for pc in cp.parts if pc.one_id]
+    assert {int(pc.can_id[0]) for pc in one} == {0x100, 0x101}
+    assert sum(pc.line_index.shape[0] for pc in one) == sum(
+        " 100#" in ln or " 101#" in ln for ln in lines
+    )
+
+
+def test_hex_digits_of_either_case_parse_in_bulk() -> None:
+    """A template takes the hex case of the line it learns from; a line of the other
+    case, or of both, still parses in bulk (another template, or the general parser),
+    and no letter beyond F passes as a digit."""
+    rng = random.Random(12)
+    lines = []
+    for k in range(600):
+        data = f"{rng.getrandbits(64):016X}"
+        ident = f"{rng.randrange(0x800):03X}"
+        case = k % 3
+        if case == 1:
+            data, ident = data.lower(), ident.lower()
+        elif case == 2:
+            data = data.lower()
+        lines.append(f"({1765500000 + k}.{k:06d}) can0 {ident}#{data}")
+    _agrees_with_reference(lines, frozenset())
+    for bad in "GgZ@`:/":
+        line = f"(1765500000.000000) can0 1{bad}0#0011223344556677"
+        pc = parse_chunk(("\n".join([*lines[:5], line, *lines[5:10]]) + "\n").encode())
+        assert pc.slow_lines.tolist() == [5]  # left to the line parser, which refuses it
+        line = f"(1765500000.000000) can0 100#00112233445566{bad}7"
+        pc = parse_chunk(("\n".join([*lines[:5], line]) + "\n").encode())
+        assert pc.slow_lines.tolist() == [5]
+
+
+def test_exact_microseconds_below_the_bound_need_no_rounding() -> None:
+    """Below 2**32 s, round(float(text) * 1e6) is the exact µs (the bulk parser skips the
+    float round trip there): checked on ten million stamps of the top octave and at its
+    ends, where the error bound (0.488 µs) is tightest."""
+    bound = candump._SAFE_EXACT_US
+    rng = np.random.default_rng(13)
+    e = rng.integers(bound // 2, bound, 10_000_000, dtype=np.int64)
+    e[:4] = [bound - 1, bound // 2, bound // 2 + 1, bound - 2]
+    q = e.astype(np.float64) / 1e6  # float(text): the correctly rounded quotient
+    assert np.array_equal(np.rint(q * 1e6).astype(np.int64), e)
+    us = [bound - 1, bound, bound + 1, (1 << 53) - 1, 2**52 + 1]
+    buf = "".join(f"({u // 10**6}.{u % 10**6:06d}) can0 100#00\n" for u in us).encode()
+    pc = parse_chunk(buf)
+    for k, u in zip(pc.line_index.tolist(), pc.t_us.tolist(), strict=True):
+        assert u == timestamp_us(float(f"{us[k] // 10**6}.{us[k] % 10**6:06d}"))

@@ -25,6 +25,7 @@ so one huge line costs time linear in its length and no memory.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 U8 = npt.NDArray[np.uint8]
 I64 = npt.NDArray[np.int64]
 BoolA = npt.NDArray[np.bool_]
+U64 = npt.NDArray[np.uint64]
 
 _HEXVAL = np.full(256, -1, np.int16)
 for _i, _c in enumerate(b"0123456789abcdef"):
@@ -595,14 +597,14 @@ def _parse_lines(
     for width in common.tolist():
         sel = todo if common.shape[0] == 1 else todo[widths == width]
         for _ in range(3):
-            first = int(starts[sel[0]])
-            tpl = _template(bytes(a[first : first + width]))
+            first, last = int(starts[sel[0]]), int(starts[sel[-1]])
+            tpl = _template(bytes(a[first : first + width]), bytes(a[last : last + width]), pinned)
             if tpl is None:
                 break
             fits, good, pc = _parse_template(words, starts[sel], tpl, channel)
             if pc.line_index.shape[0]:
                 pc.line_index = sel[pc.line_index]
-                parts.extend(_split_pinned(pc, pinned) if pinned else (pc,))
+                parts.extend(_split_pinned(pc, pinned) if pinned and not pc.one_id else (pc,))
             slow.append(sel[fits & ~good])
             sel = sel[~fits]
             if sel.shape[0] == 0:
@@ -627,24 +629,39 @@ _MAX_WIDTHS = 16  # line widths given a template per batch; lines of rarer width
 class _Template:
     """The exact shape of one candump line: what every byte must be, and where the
     fields are.  ``kinds`` holds per byte F (this very byte), D (a decimal digit) or H
-    (a hex digit)."""
+    (a hex digit).
+
+    A template may be stricter than the grammar, never looser: a line that does not fit
+    goes on to the next template or to :func:`_parse_general`.  So its hex digits are of
+    one case (the learnt line's), the leading seconds digits that the block's lines
+    share are fixed bytes, and so are the digits of a pinned ID."""
 
     width: int
     line: bytes
     kinds: bytes
     secs: int  # number of seconds digits, from offset 1
+    sec_fixed: int  # how many of them, from the first, are fixed bytes
     dot: int
     id_at: int
     extended: bool
+    fixed_id: int | None  # the ID, when its digits are fixed bytes
     fd: bool
     data_at: int
     data_chars: int
+    lower: bool  # the hex letters are a-f (else A-F)
     channel: str
 
 
-def _template(line: bytes) -> _Template | None:
+def _template(
+    line: bytes, last: bytes, pinned: frozenset[tuple[int, bool]] = frozenset()
+) -> _Template | None:
     """The template of a classic or CAN FD data or error frame line; None for anything
-    else (remote frames, odd channels, malformed lines: :func:`_parse_general`)."""
+    else (remote frames, odd channels, malformed lines: :func:`_parse_general`).
+
+    ``last``, another line of the same width (the block's last), tells how many leading
+    seconds digits to fix: those it shares with ``line``.  The ID's digits are fixed
+    when (ID, extended) is in ``pinned``.
+    """
     width = len(line)
     dot = line.find(b".")
     if line[:1] != b"(" or not 2 <= dot <= 13:  # 1 to 12 digits of seconds
@@ -671,12 +688,22 @@ def _template(line: bytes) -> _Template | None:
         return None
     if len(hexdata) % 2 or len(hexdata) > (128 if fd else 16) or not _is_hex(hexdata):
         return None
+    digits = frame[:h] + data[1:] if fd else frame[:h] + hexdata
+    lower = any(c in b"abcdef" for c in digits)
+    if lower and any(c in b"ABCDEF" for c in digits):
+        return None  # both cases in one line: the general parser's
     id_at = o2 + 1
     data_at = id_at + h + (3 if fd else 1)
+    ident = int(frame[:h], 16)
+    fixed_id = ident if (ident, h == 8) in pinned else None
+    sec_fixed = 0  # the leading seconds digits that ``last`` shares
+    while sec_fixed < dot - 1 and last[1 + sec_fixed] == line[1 + sec_fixed]:
+        sec_fixed += 1
     kinds = bytearray(b"F" * width)
-    kinds[1:dot] = b"D" * (dot - 1)
+    kinds[1 + sec_fixed : dot] = b"D" * (dot - 1 - sec_fixed)
     kinds[dot + 1 : close] = b"D" * 6
-    kinds[id_at : id_at + h] = b"H" * h
+    if fixed_id is None:
+        kinds[id_at : id_at + h] = b"H" * h
     if fd:
         kinds[data_at - 1] = ord("H")  # the flags digit
     kinds[data_at : data_at + len(hexdata)] = b"H" * len(hexdata)
@@ -685,12 +712,15 @@ def _template(line: bytes) -> _Template | None:
         line,
         bytes(kinds),
         dot - 1,
+        sec_fixed,
         dot,
         id_at,
         h == 8,
+        fixed_id,
         fd,
         data_at,
         len(hexdata),
+        lower,
         chan.decode("ascii"),
     )
 
@@ -705,36 +735,22 @@ _K = 0x0101010101010101
 _M64 = (1 << 64) - 1
 
 
+@functools.cache
 def _u(v: int) -> np.uint64:
     return np.uint64(v & _M64)
 
 
-def _between(x: npt.NDArray[np.uint64], m: int, n: int) -> npt.NDArray[np.uint64]:
-    """Per byte: the high bit set where m < byte < n; never for a byte ≥ 0x80
-    (Bit Twiddling Hacks, "determine if a word has a byte between m and n")."""
-    t = x & _u(_K * 127)
-    return ((_u(_K * (127 + n)) - t) & ~x & (t + _u(_K * (127 - m)))) & _u(_K * 128)
-
-
-def _word_errors(v: npt.NDArray[np.uint64], tpl: _Template, j: int) -> Any:
-    """Per line, nonzero where word ``j`` (bytes 8j…8j+7) breaks the template in a
-    fixed byte or a hex digit (decimal digits are checked as they are read:
-    :func:`_digits`); None when the word has neither."""
+def _fixed_errors(v: npt.NDArray[np.uint64], tpl: _Template, j: int) -> Any:
+    """Per line, nonzero where word ``j`` (bytes 8j…8j+7) differs from the template in a
+    fixed byte; None when the word has none.  (Digits are checked as they are read:
+    :func:`_digits`, :func:`_hex_digits`.)"""
     lo, hi = 8 * j, min(8 * j + 8, tpl.width)
-    fixed = want = hexd = 0
+    fixed = want = 0
     for i in range(lo, hi):
-        k, sh = tpl.kinds[i], 8 * (i - lo)
-        if k == 70:  # F
-            fixed |= 0xFF << sh
-            want |= tpl.line[i] << sh
-        elif k == 72:  # H
-            hexd |= 0x80 << sh
-    err: Any = (v ^ _u(want)) & _u(fixed) if fixed else None
-    if hexd:
-        ishex = _between(v, 0x2F, 0x3A) | _between(v | _u(_K * 0x20), 0x60, 0x67)
-        bad = _u(hexd) & ~ishex
-        err = bad if err is None else err | bad
-    return err
+        if tpl.kinds[i] == 70:  # F
+            fixed |= 0xFF << (8 * (i - lo))
+            want |= tpl.line[i] << (8 * (i - lo))
+    return (v ^ _u(want)) & _u(fixed) if fixed else None
 
 
 def _at(words: list[npt.NDArray[np.uint64]], off: int) -> npt.NDArray[np.uint64]:
@@ -769,21 +785,39 @@ def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> tuple[I64,
     return (v & _u(0xFFFFFFFF)).astype(np.int64), bad
 
 
-def _nibbles(x: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
-    """Each hex digit byte → its value (0…15) in the same byte."""
-    return (x & _u(_K * 0x0F)) + ((x >> _u(6)) & _u(_K)) * _u(9)
+def _hex_digits(
+    words: list[npt.NDArray[np.uint64]], off: int, k: int, lower: bool
+) -> tuple[npt.NDArray[np.uint64], Any]:
+    """The ``k`` (≤ 8) hex digits from byte ``off``, each byte → its value (0…15) in the
+    same byte, and per line nonzero where one of them is no hex digit of the case
+    ``lower`` says.
 
-
-def _hex_bytes(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> npt.NDArray[np.uint64]:
-    """The ``k`` (≤ 8, even) hex digits from byte ``off`` as ``k/2`` bytes, in order,
-    packed little-endian."""
+    A byte c gives n = (c & 15) + 9·bit6(c), at most 24.  The digit that n names is
+    '0' + n, plus 7 (A-F) or 39 (a-f) where n ≥ 10; c is a digit exactly when n ≤ 15
+    and c is that digit, as this names each of the 16 digits of the case once.  No step
+    carries out of a byte (every sum stays below 0x100).
+    """
     x = _at(words, off)
+    mask = _u((1 << (8 * k)) - 1)
     if k < 8:
-        x = x & _u((1 << (8 * k)) - 1)
-    nib = _nibbles(x)
+        x = x & mask
+    nib = (x & _u(_K * 0x0F)) + ((x >> _u(6)) & _u(_K)) * _u(9)
+    letter = ((nib + _u(_K * 0x76)) >> _u(7)) & _u(_K)  # 1 where n ≥ 10
+    digit: Any = nib + _u(_K * 0x30) + letter * _u(39 if lower else 7)
+    bad = ((digit ^ x) | ((nib + _u(_K * 0x70)) & _u(_K * 0x80))) & mask
+    return nib, bad
+
+
+def _hex_bytes(nib: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """Up to 8 digit values (:func:`_hex_digits`), two to a byte, in order, packed
+    little-endian."""
     b = ((nib << _u(4)) | (nib >> _u(8))) & _u(0x00FF00FF00FF00FF)
     b = (b | (b >> _u(8))) & _u(0x0000FFFF0000FFFF)
-    return (b | (b >> _u(16))) & _u(0xFFFFFFFF)
+    out: U64 = (b | (b >> _u(16))) & _u(0xFFFFFFFF)
+    return out
+
+
+_SAFE_EXACT_US = (1 << 32) * 1_000_000  # below: round(float(s) * 1e6) is the exact µs
 
 
 def _parse_template(
@@ -796,8 +830,9 @@ def _parse_template(
     good lines parsed, ``line_index`` their rows in ``st``).
 
     Each line is read as 8-byte words from its first byte (aligned gathers, joined by a
-    shift of the line's offset in its first word) and checked against the template word
-    by word with SWAR arithmetic; fields are cut out of the words with funnel shifts.
+    shift of the line's offset in its first word) and its fixed bytes checked against
+    the template word by word; fields are cut out of the words with funnel shifts and
+    their digits checked as they are decoded, with SWAR arithmetic.
     """
     nw = (tpl.width + 7) // 8
     k0 = st >> 3
@@ -806,53 +841,74 @@ def _parse_template(
     upto = [aligned[k0 + i] for i in range(nw + 1)]
     words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
     err: Any = None
-    for j in range(nw):
-        e = _word_errors(words[j], tpl, j)
+
+    def add(e: Any) -> None:
+        nonlocal err
         if e is not None:
             err = e if err is None else err | e
-    fits = np.ones(st.shape[0], bool) if err is None else np.asarray(err == _u(0))
+
+    for j in range(nw):
+        add(_fixed_errors(words[j], tpl, j))
     m = st.shape[0]  # every row is decoded (rows that do not fit are dropped at the end)
     # timestamp: exact integer µs, then the float rounding the reference does
-    k = tpl.secs
+    k = tpl.secs - tpl.sec_fixed
+    at = 1 + tpl.sec_fixed
+    base = int(tpl.line[1:at] or b"0") * 10**k
+    bad: Any = None
     if k > 8:
-        (hi, bad_hi), (secs, bad) = _digits(words, 1, k - 8), _digits(words, k - 7, 8)
+        (hi, bad), (secs, bad_lo) = _digits(words, at, k - 8), _digits(words, at + k - 8, 8)
         secs += hi * 100_000_000
-        bad |= bad_hi
-    else:
-        secs, bad = _digits(words, 1, k)
+        bad |= bad_lo
+    elif k:
+        secs, bad = _digits(words, at, k)
     usec, bad_us = _digits(words, tpl.dot + 1, 6)
-    t_us, good = contract_us(secs * 1_000_000 + usec)
-    good &= (bad | bad_us) == _u(0)
-    if tpl.extended:
-        b = _hex_bytes(words, tpl.id_at, 8).astype(np.uint32)
-        can_id = b.byteswap().astype(np.int64)
+    bad = bad_us if bad is None else bad | bad_us
+    exact = usec + base * 1_000_000 if k == 0 else secs * 1_000_000 + usec + base * 1_000_000
+    if m and int(exact.max()) < _SAFE_EXACT_US:
+        t_us, good = exact, bad == _u(0)
+    else:
+        t_us, good = contract_us(exact)
+        good &= bad == _u(0)
+    if tpl.fixed_id is not None:
+        can_id = np.full(m, tpl.fixed_id, np.int64)
+    elif tpl.extended:
+        nib, e = _hex_digits(words, tpl.id_at, 8, tpl.lower)
+        add(e)
+        can_id = _hex_bytes(nib).astype(np.uint32).byteswap().astype(np.int64)
         good &= ~((can_id > CAN_EFF_MASK) & ((can_id & CAN_ERR_FLAG) == 0))  # bits 30-31
         if tpl.fd:  # an error frame carries classic data only
             good &= (can_id & CAN_ERR_FLAG) == 0
     else:
-        nib = _nibbles(_at(words, tpl.id_at) & _u(0xFFFFFF))
+        nib, e = _hex_digits(words, tpl.id_at, 3, tpl.lower)
+        add(e)
         can_id = (
             ((nib & _u(0xF)) << _u(8)) | ((nib >> _u(4)) & _u(0xF0)) | ((nib >> _u(16)) & _u(0xF))
         ).astype(np.int64)
         good &= can_id <= 0x7FF
+    if tpl.fd:
+        add(_hex_digits(words, tpl.data_at - 1, 1, tpl.lower)[1])  # the flags digit
     nbytes = tpl.data_chars // 2
+
+    def payload(j: int) -> npt.NDArray[np.uint64]:
+        nib, e = _hex_digits(words, tpl.data_at + j, min(8, tpl.data_chars - j), tpl.lower)
+        add(e)
+        return _hex_bytes(nib)
+
     if tpl.fd:
         data = np.zeros((m, 64), np.uint8)
         for j in range(0, tpl.data_chars, 8):
-            b4 = _hex_bytes(words, tpl.data_at + j, min(8, tpl.data_chars - j))
             cols = min(4, nbytes - j // 2)
             data[:, j // 2 : j // 2 + cols] = (
-                b4.astype("<u4").view(np.uint8).reshape(m, 4)[:, :cols]
+                payload(j).astype("<u4").view(np.uint8).reshape(m, 4)[:, :cols]
             )
         dlc = int(_FD_LEN[nbytes])
     else:
-        pay = np.zeros(m, np.uint64)
-        if nbytes:
-            pay = _hex_bytes(words, tpl.data_at, min(tpl.data_chars, 8))
-            if tpl.data_chars > 8:
-                pay = pay | (_hex_bytes(words, tpl.data_at + 8, tpl.data_chars - 8) << _u(32))
+        pay = payload(0) if nbytes else np.zeros(m, np.uint64)
+        if tpl.data_chars > 8:
+            pay = pay | (payload(8) << _u(32))
         data = pay.astype("<u8").view(np.uint8).reshape(m, 8)
         dlc = nbytes
+    fits = np.ones(m, bool) if err is None else np.asarray(err == _u(0))
     on = channel is None or channel_key(tpl.channel) == channel_key(channel)
     good &= fits
     idx = np.flatnonzero(good)
@@ -871,6 +927,7 @@ def _parse_template(
         nlines=m,
         starts=st,
         ends=st,
+        one_id=tpl.fixed_id is not None,
     )
     return fits, good, pc
 

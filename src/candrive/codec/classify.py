@@ -222,7 +222,7 @@ class IdTable:
     ) -> npt.NDArray[np.int64]:
         """:meth:`match` over arrays."""
         ident = ident.astype(np.int64)
-        key = (ident << 1) | extended.astype(np.int64)
+        key: npt.NDArray[np.int64] = (ident << 1) | extended.astype(np.int64)
         if self.has_j1939:
             role, _, _ = self.lookup_keys(key)
             j = extended & (role == NOT_OURS)
