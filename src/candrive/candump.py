@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO, TYPE_CHECKING, Any
@@ -625,6 +626,15 @@ def _parse_lines(
 _MAX_WIDTHS = 16  # line widths given a template per batch; lines of rarer widths: general
 
 
+# the shape a template is learnt from: (seconds.µs) channel ID#data, ID##flags data (CAN FD)
+# and an optional direction; the groups end at the dot, the channel, the ID, the FD flags
+# and the data
+_LINE_SHAPE = re.compile(
+    rb"\((\d{1,12})\.\d{6}\) ([^ \x80-\xff]+) ([0-9A-Fa-f]{8}|[0-9A-Fa-f]{3})#"
+    rb"(#[0-9A-Fa-f])?([0-9A-Fa-f]*)(?: [RTrt])?"
+)
+
+
 @dataclass(frozen=True, slots=True)
 class _Template:
     """The exact shape of one candump line: what every byte must be, and where the
@@ -663,50 +673,34 @@ def _template(
     when (ID, extended) is in ``pinned``.
     """
     width = len(line)
-    dot = line.find(b".")
-    if line[:1] != b"(" or not 2 <= dot <= 13:  # 1 to 12 digits of seconds
+    m = _LINE_SHAPE.fullmatch(line)
+    if m is None:
         return None
-    close = dot + 7
-    if width < close + 4 or line[close : close + 2] != b") ":
+    dot, o2 = m.end(1), m.end(2)
+    h, fd = m.end(3) - m.start(3), m.start(4) >= 0
+    nchars = m.end(5) - m.start(5)
+    if nchars % 2 or nchars > (128 if fd else 16):
         return None
-    if not (line[1:dot].isdigit() and line[dot + 1 : close].isdigit()):
-        return None
-    o2 = line.find(b" ", close + 2)
-    chan = line[close + 2 : o2]
-    if o2 < 0 or not chan or not chan.isascii():
-        return None
-    frame = line[o2 + 1 :]
-    if len(frame) >= 2 and frame[-2:-1] == b" " and frame[-1:] in (b"R", b"T", b"r", b"t"):
-        frame = frame[:-2]
-    h = frame.find(b"#")
-    if h not in (3, 8) or b" " in frame or not _is_hex(frame[:h]):
-        return None
-    data = frame[h + 1 :]
-    fd = data[:1] == b"#"
-    hexdata = data[2:] if fd else data
-    if fd and not (len(data) >= 2 and data[1] in _HEX_BYTES):
-        return None
-    if len(hexdata) % 2 or len(hexdata) > (128 if fd else 16) or not _is_hex(hexdata):
-        return None
-    digits = frame[:h] + data[1:] if fd else frame[:h] + hexdata
-    lower = any(c in b"abcdef" for c in digits)
-    if lower and any(c in b"ABCDEF" for c in digits):
+    digits = line[m.start(3) : m.end(5)]
+    lower = digits.upper() != digits
+    if lower and digits.lower() != digits:
         return None  # both cases in one line: the general parser's
+    chan = line[dot + 9 : o2]
     id_at = o2 + 1
     data_at = id_at + h + (3 if fd else 1)
-    ident = int(frame[:h], 16)
+    ident = int(line[id_at : id_at + h], 16)
     fixed_id = ident if (ident, h == 8) in pinned else None
     sec_fixed = 0  # the leading seconds digits that ``last`` shares
     while sec_fixed < dot - 1 and last[1 + sec_fixed] == line[1 + sec_fixed]:
         sec_fixed += 1
     kinds = bytearray(b"F" * width)
     kinds[1 + sec_fixed : dot] = b"D" * (dot - 1 - sec_fixed)
-    kinds[dot + 1 : close] = b"D" * 6
+    kinds[dot + 1 : dot + 7] = b"D" * 6
     if fixed_id is None:
         kinds[id_at : id_at + h] = b"H" * h
     if fd:
         kinds[data_at - 1] = ord("H")  # the flags digit
-    kinds[data_at : data_at + len(hexdata)] = b"H" * len(hexdata)
+    kinds[data_at : data_at + nchars] = b"H" * nchars
     return _Template(
         width,
         line,
@@ -719,18 +713,12 @@ def _template(
         fixed_id,
         fd,
         data_at,
-        len(hexdata),
+        nchars,
         lower,
         chan.decode("ascii"),
     )
 
 
-def _is_hex(b: bytes) -> bool:
-    """Every byte a hex digit (true of no bytes)."""
-    return all(c in _HEX_BYTES for c in b)
-
-
-_HEX_BYTES = frozenset(b"0123456789abcdefABCDEF")
 _K = 0x0101010101010101
 _M64 = (1 << 64) - 1
 
