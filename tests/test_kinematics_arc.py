@@ -19,6 +19,7 @@ from candrive.kinematics.arc import (
     arc_delta_batch,
     chord_delta,
     chord_delta_batch,
+    chord_delta_lattice,
     sinc,
     sinc_batch,
 )
@@ -124,6 +125,31 @@ def test_batch_twins(rows: list[tuple[float, float, float]]) -> None:
         assert math.isclose(bx[i], sx, rel_tol=1e-15, abs_tol=1e-15 * max(1.0, abs(a)))
         assert math.isclose(by[i], sy, rel_tol=1e-15, abs_tol=1e-15 * max(1.0, abs(a)))
     assert sinc_batch([0.0])[0] == 1.0
+
+
+@given(
+    st.lists(st.tuples(st.integers(-400, 400), st.integers(-300, 300)), min_size=1, max_size=900),
+    st.integers(-(10**9), 10**9),
+    st.floats(-3.0, 3.0),
+)
+def test_lattice_twin_has_the_same_bits(
+    counts: list[tuple[int, int]], k0: int, theta0: float
+) -> None:
+    """Angles that are functions of integer counts (the odometry's headings): the
+    lattice form gives chord_delta_batch's bits, on narrow and on wide ranges."""
+    mid_k = np.array([k0 + a for a, _ in counts], np.int64)
+    half_k = np.array([b for _, b in counts], np.int64)
+    d = half_k.astype(np.float64) * 1e-4 + 0.01
+
+    def mid_rad(k: np.ndarray) -> np.ndarray:
+        return theta0 + k.astype(np.float64) * 1e-4 / 0.4 * 0.5
+
+    def half_rad(k: np.ndarray) -> np.ndarray:
+        return k.astype(np.float64) * 1e-4 / 0.4 * 0.5
+
+    lx, ly = chord_delta_lattice(d, mid_k, half_k, mid_rad, half_rad)
+    bx, by = chord_delta_batch(d, mid_rad(mid_k), half_rad(half_k))
+    assert np.array_equal(lx, bx) and np.array_equal(ly, by)
 
 
 @given(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), headings, st.floats(-0.5, 0.5), lengths)

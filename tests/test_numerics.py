@@ -1,4 +1,5 @@
-"""Compensated summation: the batch running totals against exact prefix sums."""
+"""numerics.py: compensated running totals against exact prefix sums, functions on a
+lattice of integers, row gathers."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.numerics import NeumaierSum, compensated_cumsum, take_rows
+from candrive.numerics import NeumaierSum, compensated_cumsum, on_lattice, take_rows
 
 
 def _exact_prefix(start: float, inc: list[float]) -> list[float]:
@@ -65,3 +66,28 @@ def test_take_rows_is_fancy_indexing() -> None:
         assert np.array_equal(take_rows(data, rows), data[rows])
         assert np.array_equal(take_rows(data[::2], rows // 2), data[::2][rows // 2])
     assert take_rows(np.zeros((0, 8), np.uint8), np.zeros(0, np.int64)).shape == (0, 8)
+
+
+def _on_lattice_case(k: np.ndarray) -> None:
+    seen: list[int] = []
+
+    def value(x: np.ndarray) -> np.ndarray:
+        seen.append(x.shape[0])
+        return 0.3 + x.astype(np.float64) * 1.25e-4
+
+    cos_v, sin_v = on_lattice((np.cos, np.sin), k, value)
+    direct = 0.3 + k.astype(np.float64) * 1.25e-4
+    assert np.array_equal(cos_v, np.cos(direct)) and np.array_equal(sin_v, np.sin(direct))
+    span = int(k.max()) - int(k.min()) + 1 if k.shape[0] else 0
+    assert seen == [span if 0 < 2 * span <= k.shape[0] else k.shape[0]]
+
+
+@settings(max_examples=80)
+@given(st.lists(st.integers(-(2**40), 2**40), max_size=60), st.integers(0, 2000))
+def test_on_lattice_is_the_function_of_every_element(ks: list[int], spread: int) -> None:
+    """The same bits as applying the functions elementwise, whether k's range is narrow
+    (tabled once per integer, then gathered) or wide (direct)."""
+    rng = random.Random(spread)
+    narrow = [ks[0] + rng.randrange(spread + 1) for _ in range(3 * len(ks))] if ks else []
+    _on_lattice_case(np.array(narrow, np.int64))
+    _on_lattice_case(np.array(ks, np.int64))

@@ -1,4 +1,5 @@
-"""Compensated summation, scalar and batch; and a row gather for payload arrays.
+"""Compensated summation, scalar and batch; functions of integers on their range; and a
+row gather for payload arrays.
 
 A day of 100 Hz odometry is ~10⁷ position increments added to coordinates that may be
 kilometres from the origin; naive float summation loses ~n·ε·|x| to rounding.  Neumaier's
@@ -7,12 +8,14 @@ variant of Kahan summation keeps the lost low-order part in a second float.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 _BLOCK = 256
 
@@ -26,6 +29,26 @@ def take_rows(data: npt.NDArray[np.uint8], rows: npt.NDArray[Any]) -> npt.NDArra
     words = data.view("<u8")
     gathered: npt.NDArray[np.uint8] = words[rows].view(np.uint8).reshape(-1, data.shape[1])
     return gathered
+
+
+def on_lattice(
+    fns: Sequence[Callable[[FloatArray], FloatArray]],
+    k: IntArray,
+    value: Callable[[IntArray], FloatArray],
+) -> list[FloatArray]:
+    """``[fn(value(k)) for fn in fns]`` for integers ``k`` and an elementwise ``value``.
+
+    When k spans fewer integers than half its length, each fn runs once per integer of
+    the span and the results are gathered: the same inputs, so the same bits, for the
+    cost of a gather.  (The heading of a robot in counts spans few values in a block.)
+    """
+    lo, hi = (int(k.min()), int(k.max())) if k.shape[0] else (0, -1)
+    if not 0 < 2 * (hi - lo + 1) <= k.shape[0]:
+        v = value(k)
+        return [fn(v) for fn in fns]
+    v = value(np.arange(lo, hi + 1, dtype=np.int64))
+    at = k - lo
+    return [fn(v).take(at) for fn in fns]
 
 
 class NeumaierSum:

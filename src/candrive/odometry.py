@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from candrive.kinematics.angles import wrap_angle, wrap_angle_batch
-from candrive.kinematics.arc import Pose, chord_delta, chord_delta_batch
+from candrive.kinematics.arc import Pose, chord_delta, chord_delta_batch, chord_delta_lattice
 from candrive.numerics import NeumaierSum, compensated_cumsum
 
 IntArray = npt.NDArray[np.int64]
@@ -521,8 +521,15 @@ class DiffOdometry:
             d_new = np.cumsum(diff) + np.int64(d_prev0)
             d_prev = d_new - diff
             d = (n_l + n_r).astype(np.float64) * step * 0.5
-            mid = self._theta0 + (d_prev + d_new).astype(np.float64) * step / l * 0.5
-            half = diff.astype(np.float64) * step / l * 0.5
+            theta0 = self._theta0
+
+            def mid_rad(k: IntArray) -> FloatArray:
+                return theta0 + k.astype(np.float64) * step / l * 0.5
+
+            def half_rad(k: IntArray) -> FloatArray:
+                return k.astype(np.float64) * step / l * 0.5
+
+            dx, dy = chord_delta_lattice(d, d_prev + d_new, diff, mid_rad, half_rad)
         else:  # per-wheel steps: the same operations as _arc_per_wheel, elementwise
             sl, sr = self._sl, self._sr
             r_new = np.cumsum(n_r) + np.int64(self._n_r - self._nr0)
@@ -534,7 +541,7 @@ class DiffOdometry:
             half = (n_r.astype(np.float64) * sr - n_l.astype(np.float64) * sl) / l * 0.5
             r_f, l_f = r_new.astype(np.float64), l_new.astype(np.float64)
             th_pw = self._theta0 + (r_f * sr - l_f * sl) / l
-        dx, dy = chord_delta_batch(d, mid, half)
+            dx, dy = chord_delta_batch(d, mid, half)
         x = compensated_cumsum(self._x, dx)
         y = compensated_cumsum(self._y, dy)
         self._dist.add(float(np.sum(np.abs(d))))

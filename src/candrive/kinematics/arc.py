@@ -20,12 +20,16 @@ conditioned:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
+from candrive.numerics import on_lattice
+
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 
 class Pose(NamedTuple):
@@ -72,9 +76,31 @@ def chord_delta_batch(
     d_m: npt.ArrayLike, mid_heading_rad: npt.ArrayLike, half_dtheta_rad: npt.ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
     """Vectorized :func:`chord_delta`."""
-    chord = np.asarray(d_m, dtype=np.float64) * sinc_batch(half_dtheta_rad)
     mid = np.asarray(mid_heading_rad, dtype=np.float64)
-    return chord * np.cos(mid), chord * np.sin(mid)
+    return _chord_xy(d_m, sinc_batch(half_dtheta_rad), np.cos(mid), np.sin(mid))
+
+
+def chord_delta_lattice(
+    d_m: npt.ArrayLike,
+    mid_k: IntArray,
+    half_k: IntArray,
+    mid_rad: Callable[[IntArray], FloatArray],
+    half_rad: Callable[[IntArray], FloatArray],
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`chord_delta_batch` of ``mid_rad(mid_k)`` and ``half_rad(half_k)``, angles
+    that are elementwise functions of integers (counts), with the same bits: the
+    trigonometry runs once per integer of a range narrower than the array
+    (:func:`~candrive.numerics.on_lattice`)."""
+    cos_mid, sin_mid = on_lattice((np.cos, np.sin), mid_k, mid_rad)
+    (sinc_half,) = on_lattice((sinc_batch,), half_k, half_rad)
+    return _chord_xy(d_m, sinc_half, cos_mid, sin_mid)
+
+
+def _chord_xy(
+    d_m: npt.ArrayLike, sinc_half: FloatArray, cos_mid: FloatArray, sin_mid: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    chord = np.asarray(d_m, dtype=np.float64) * sinc_half
+    return chord * cos_mid, chord * sin_mid
 
 
 def arc_delta_batch(
