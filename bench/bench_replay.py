@@ -8,7 +8,7 @@ the fast path without and with ``--csv`` and with the progress bar on a terminal
 log of feedback alone (as a robot's log of its own bus looks), and on an articulated log
 and on split (two-message) feedback; it prints frames (or rows) per CPU-second and the
 ratios against the baseline of the same log, then the peak RSS of the fast path at
-``--big`` frames.
+``--big`` frames.  The start-up alone is the CPU time of replaying a one-line log.
 """
 
 from __future__ import annotations
@@ -78,6 +78,19 @@ _WRAP = (
 )
 
 
+# Children run as an installed program does: from bytecode (a PYTHONDONTWRITEBYTECODE in
+# the caller's environment would make every start compile candrive's sources again, about
+# 0.09 CPU-s), with the role-map cache and the bytecode warmed by a first run (warm_up).
+_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
+def warm_up(tmp: Path, *configs: Path) -> None:
+    one = tmp / "one.log"
+    one.write_text("(1765500000.000000) can0 100#0000000000000000\n")
+    for cfg in configs:
+        measure(replay_args(cfg, one, "--json"))
+
+
 def measure(args: list[str], tty: bool = False) -> tuple[float, float]:
     """(CPU seconds, peak RSS in MiB) of one child: ``args`` = a module or script, argv.
     With ``tty``, its stderr is a terminal (a pty), so that replay draws its progress
@@ -86,7 +99,7 @@ def measure(args: list[str], tty: bool = False) -> tuple[float, float]:
     if tty:
         master, slave = pty.openpty()
         proc = subprocess.Popen(
-            [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=slave
+            [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=slave, env=_ENV
         )
         os.close(slave)
         chunks: list[bytes] = []
@@ -109,7 +122,10 @@ def measure(args: list[str], tty: bool = False) -> tuple[float, float]:
         err = b"".join(chunks).replace(b"\r\n", b"\n")
     else:
         proc = subprocess.Popen(
-            [sys.executable, "-c", _WRAP, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            [sys.executable, "-c", _WRAP, *args],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=_ENV,
         )
         _, err = proc.communicate()
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -186,6 +202,9 @@ def main() -> None:
             f"log: {n:,} frames (70 % WHEEL_ENCODERS at 100 Hz, 30 % other IDs), "
             f"{log.stat().st_size / 1e6:.1f} MB; CPU seconds of each process, start included"
         )
+        warm_up(Path(tmp), CFG, ART_CFG, SPLIT_CFG)
+        c1, _ = min(measure(replay_args(CFG, Path(tmp) / "one.log", "--json")) for _ in range(5))
+        print(f"start-up (replay of a one-line log): {c1:.3f} CPU-s")
         cb, rb = measure([script, "--baseline-only", str(log)])
         rows = [("baseline: can.LogReader + cantools + Python odometry", cb, rb, n, "frames", cb)]
         cr, rr = measure(replay_args(CFG, log, "--json", "--no-fast"))

@@ -8,7 +8,6 @@ import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
-from importlib import resources
 from pathlib import Path
 from typing import NoReturn
 
@@ -20,6 +19,8 @@ log = logging.getLogger("candrive")
 
 def packaged_config(name: str = "diffdrive.yaml") -> Path:
     """A shipped config, installed as package data (works from any directory)."""
+    from importlib import resources  # here: it costs 5 ms of every start (tempfile)
+
     return Path(str(resources.files("candrive") / "data" / "config" / name))
 
 

@@ -28,7 +28,6 @@ import hashlib
 import importlib.util
 import json
 import os
-import tempfile
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -258,6 +257,8 @@ def _write(path: Path, key: str, roles: RoleMap) -> None:
     text = f"{key}\n{_digest(body)}\n".encode() + body
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        import tempfile  # here: only a miss writes
+
         fd, tmp = tempfile.mkstemp(prefix=".roles-", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
