@@ -442,3 +442,25 @@ def test_exact_microseconds_below_the_bound_need_no_rounding() -> None:
     pc = parse_chunk(buf)
     for k, u in zip(pc.line_index.tolist(), pc.t_us.tolist(), strict=True):
         assert u == timestamp_us(float(f"{us[k] // 10**6}.{us[k] % 10**6:06d}"))
+
+
+@pytest.mark.parametrize("ws", ["\t", "\x0b", "\x0c", "\x1c", "\x1f"])
+def test_whitespace_other_than_space_is_left_to_the_line_parser(ws: str) -> None:
+    """str.split splits on it, so a line holding one is the reference's, whether it
+    would learn a template (first of its width), fit one, or go to the general parser."""
+    good = "(1765500000.000000) can0 100#0011223344556677"
+    odd = [
+        f"(1765500000.000000) ca{ws}0 100#0011223344556677",  # one field more
+        f"(1765500000.000000){ws}can0 100#0011223344556677",  # a separator
+        f"(1765500000.000000) can0 100#00112233445566{ws}7",
+        f"(1765500000.000000) c{ws} 1#00",  # a width of its own: the general parser
+    ]
+    for first in (True, False):
+        lines = [*odd, good, good] if first else [good, good, *odd]
+        buf = "".join(ln + "\n" for ln in lines).encode()
+        pc = parse_chunk(buf)
+        for i, line in enumerate(lines):
+            if line in odd:
+                assert i in pc.slow_lines.tolist() and i not in pc.line_index.tolist()
+            else:
+                assert i in pc.line_index.tolist()

@@ -503,7 +503,7 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
         remote=remote[idx],
         fd=fd[idx],
         dlc=dlc[idx],
-        data=data[idx],
+        data=take_rows(data, idx),
         channel_ok=channel_ok[idx],
         slow_lines=slow,
         nlines=n,
@@ -553,26 +553,46 @@ def parse_chunk_parts(
     a, starts, ends = split_lines(buf)
     n = starts.shape[0]
     usable = (ends > starts) & (ends - starts <= MAX_LINE_BYTES)
-    # control bytes beyond the line ends are rare: one count, then memchr, then the LUT
-    if np.count_nonzero(a < 32) > n and any(c in buf for c in _ODD_WS_BYTES):
-        odd = np.flatnonzero(_ODD_WS[a])
-        line = np.searchsorted(starts, odd, side="right") - 1
-        inside = odd < ends[line]
-        usable[line[inside]] = False
     parts: list[ParsedChunk] = []
     slow: list[I64] = [np.flatnonzero(~usable & (ends > starts))]
     todo_all = np.flatnonzero(usable)
     if todo_all.shape[0]:
         # the block as aligned little-endian words (gathers from them cost a fifth of
         # unaligned ones), with two words of zeros past its end
-        padded = np.zeros(((a.shape[0] + 7) // 8 + 2) * 8, np.uint8)
+        padded = np.empty(((a.shape[0] + 7) // 8 + 2) * 8, np.uint8)
         padded[: a.shape[0]] = a
+        padded[a.shape[0] :] = 0
         words = padded.view("<u8")
+        odd = _OddWhitespace(buf, a, starts, ends)
         # many short lines: in batches, so that memory is bounded by the block's size
         for i in range(0, todo_all.shape[0], _MAX_BATCH):
             todo = todo_all[i : i + _MAX_BATCH]
-            _parse_lines(a, words, starts, ends, todo, channel, pinned, parts, slow)
+            _parse_lines(a, words, starts, ends, todo, channel, pinned, parts, slow, odd)
     return ChunkParts(parts, np.sort(np.concatenate(slow)), n, starts, ends)
+
+
+class _OddWhitespace:
+    """Which lines of a block hold whitespace other than space (``str.split`` splits on
+    it): those are the per-line parser's.  A template never fits such a line (none of
+    its bytes can be one), so only the general parser's lines are asked about, and the
+    block is searched once, on the first question."""
+
+    def __init__(self, buf: bytes, a: U8, starts: I64, ends: I64) -> None:
+        self.buf, self.a, self.starts, self.ends = buf, a, starts, ends
+        self.lines: BoolA | None = None
+        self.searched = False
+
+    def __call__(self, rows: I64) -> BoolA | None:
+        """Per line of ``rows``, whether it holds one; None when the block has none."""
+        if not self.searched:
+            self.searched = True
+            if any(c in self.buf for c in _ODD_WS_BYTES):
+                odd = np.flatnonzero(_ODD_WS[self.a])
+                line = np.searchsorted(self.starts, odd, side="right") - 1
+                inside = odd < self.ends[line]
+                self.lines = np.zeros(self.starts.shape[0], bool)
+                self.lines[line[inside]] = True
+        return None if self.lines is None else self.lines[rows]
 
 
 _MAX_BATCH = 1 << 16  # lines parsed together
@@ -588,6 +608,7 @@ def _parse_lines(
     pinned: frozenset[tuple[int, bool]],
     parts: list[ParsedChunk],
     slow: list[I64],
+    odd: _OddWhitespace,
 ) -> None:
     """Parse the lines ``todo`` (usable ones, ascending) into ``parts`` and ``slow``."""
     rest: list[I64] = []
@@ -614,6 +635,9 @@ def _parse_lines(
     if common.shape[0] < counts.nonzero()[0].shape[0]:
         rest.append(todo[~np.isin(widths, common)])
     left = np.sort(np.concatenate(rest)) if rest else np.empty(0, np.int64)
+    if left.shape[0] and (bad := odd(left)) is not None:
+        slow.append(left[bad])
+        left = left[~bad]
     if left.shape[0]:
         pc = _parse_general(a, starts[left], ends[left], channel)
         slow.append(left[pc.slow_lines])
@@ -628,10 +652,11 @@ _MAX_WIDTHS = 16  # line widths given a template per batch; lines of rarer width
 
 # the shape a template is learnt from: (seconds.µs) channel ID#data, ID##flags data (CAN FD)
 # and an optional direction; the groups end at the dot, the channel, the ID, the FD flags
-# and the data
+# and the data.  No byte of it is whitespace but its spaces, so neither is any byte of a
+# line that fits the template (see _OddWhitespace).
 _LINE_SHAPE = re.compile(
-    rb"\((\d{1,12})\.\d{6}\) ([^ \x80-\xff]+) ([0-9A-Fa-f]{8}|[0-9A-Fa-f]{3})#"
-    rb"(#[0-9A-Fa-f])?([0-9A-Fa-f]*)(?: [RTrt])?"
+    rb"\((\d{1,12})\.\d{6}\) ([^ \t\x0b\x0c\x1c-\x1f\x80-\xff]+) "
+    rb"([0-9A-Fa-f]{8}|[0-9A-Fa-f]{3})#(#[0-9A-Fa-f])?([0-9A-Fa-f]*)(?: [RTrt])?"
 )
 
 
@@ -826,7 +851,7 @@ def _parse_template(
     k0 = st >> 3
     right = (st & 7).astype(np.uint64) << _u(3)
     left = _u(64) - right  # a shift by 64 gives 0 in numpy
-    upto = [aligned[k0 + i] for i in range(nw + 1)]
+    upto = [aligned[i:][k0] for i in range(nw + 1)]  # a view per word: no index sums
     words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
     err: Any = None
 
@@ -909,7 +934,7 @@ def _parse_template(
         remote=np.zeros(idx.shape[0], bool),
         fd=np.full(idx.shape[0], tpl.fd),
         dlc=np.full(idx.shape[0], dlc, np.int64),
-        data=data if whole else data[idx],
+        data=data if whole else take_rows(data, idx),
         channel_ok=np.full(idx.shape[0], on),
         slow_lines=np.empty(0, np.int64),
         nlines=m,
