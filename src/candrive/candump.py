@@ -851,7 +851,7 @@ def _parse_template(
     k0 = st >> 3
     right = (st & 7).astype(np.uint64) << _u(3)
     left = _u(64) - right  # a shift by 64 gives 0 in numpy
-    upto = [aligned[i:][k0] for i in range(nw + 1)]  # a view per word: no index sums
+    upto = [aligned[i:].take(k0) for i in range(nw + 1)]  # a view per word: no index sums
     words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
     err: Any = None
 
