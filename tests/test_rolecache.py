@@ -19,6 +19,7 @@ from candrive.codec.rolemap import RoleMap
 from candrive.codec.roles import load_codec, load_dbc, load_roles
 from candrive.config import Config
 from candrive.configfile import load_config
+from candrive.errors import ConfigError
 from tests.conftest import ROOT
 
 CONFIGS = [
@@ -183,7 +184,9 @@ def test_the_cache_keeps_the_newest_entries(cache_home: Path) -> None:
     assert "roles-0000.json" not in left and "roles-0068.json" in left
 
 
-def test_a_cached_replay_imports_neither_cantools_nor_python_can(tmp_path: Path) -> None:
+def test_a_cached_replay_imports_neither_cantools_nor_python_can_nor_yaml(
+    tmp_path: Path,
+) -> None:
     """The point of the cache: start-up without them (the second run is the hit)."""
     log = tmp_path / "one.log"
     log.write_text("(1765500000.010000) can0 100#0000000000000000\n")
@@ -194,7 +197,8 @@ def test_a_cached_replay_imports_neither_cantools_nor_python_can(tmp_path: Path)
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         f"    rc = main(['replay', '--config', {str(ROOT / 'config' / 'diffdrive.yaml')!r},"
         f" {str(log)!r}, '--json'])\n"
-        "print(json.dumps([rc, [m for m in ('cantools', 'can') if m in sys.modules]]))\n"
+        "mods = [m for m in ('cantools', 'can', 'yaml') if m in sys.modules]\n"
+        "print(json.dumps([rc, mods]))\n"
     )
     runs = [
         json.loads(
@@ -204,5 +208,71 @@ def test_a_cached_replay_imports_neither_cantools_nor_python_can(tmp_path: Path)
         )
         for _ in range(2)
     ]
-    assert runs[0] == [0, ["cantools", "can"]]  # the miss reads the DBC
+    assert runs[0] == [0, ["cantools", "can", "yaml"]]  # the miss reads DBC and config
     assert runs[1] == [0, []]
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_a_cached_config_is_the_parsed_one(path: Path, cache_home: Path) -> None:
+    """Miss and hit both give load_config's answer, to its repr (the role map's key)."""
+    ref = load_config(path)
+    miss = rolecache.cached_config(path)
+    assert list(cache_home.glob("candrive/config-*.json"))
+    hit = rolecache.cached_config(path)
+    assert miss == ref and hit == ref and repr(hit) == repr(ref)
+
+
+def test_every_input_of_a_config_misses(
+    cache_home: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Its bytes, the path it was named by, and the state directory it defaults to."""
+    src = tmp_path / "cfg"
+    shutil.copytree(ROOT / "config", src / "config")
+    cfg_path = src / "config" / "diffdrive.yaml"
+    assert rolecache.cached_config(cfg_path).control.command_rate_hz == 50
+    text = cfg_path.read_text()
+    cfg_path.write_text(text.replace("command_rate_hz: 50", "command_rate_hz: 40"))
+    assert rolecache.cached_config(cfg_path).control.command_rate_hz == 40
+    other = src / "config" / "copy.yaml"
+    other.write_text(cfg_path.read_text())
+    assert rolecache.cached_config(other).path == other
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state-a"))
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    a = rolecache.cached_config(cfg_path)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state-b"))
+    b = rolecache.cached_config(cfg_path)
+    assert a.state.file == tmp_path / "state-a" / "candrive" / "pose.json"  # no state.file set
+    assert b.state.file == tmp_path / "state-b" / "candrive" / "pose.json"
+    assert len(list(cache_home.glob("candrive/config-*.json"))) >= 3
+
+
+def test_a_bad_config_raises_as_uncached_and_caches_nothing(
+    cache_home: Path, tmp_path: Path
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    good = (ROOT / "config" / "diffdrive.yaml").read_text()
+    bad.write_text(good.replace("wheel_separation_m: 0.4", "wheel_separation_m: -0.4"))
+    assert "wheel_separation_m: -0.4" in bad.read_text()
+    with pytest.raises(ConfigError) as want:
+        load_config(bad)
+    for _ in range(2):
+        with pytest.raises(ConfigError) as e:
+            rolecache.cached_config(bad)
+        assert str(e.value) == str(want.value)
+    assert not list(cache_home.glob("candrive/config-*.json"))
+    with pytest.raises(ConfigError):
+        rolecache.cached_config(tmp_path / "missing.yaml")
+
+
+def test_a_forged_config_file_is_a_miss(cache_home: Path) -> None:
+    """Values of the wrong type (or of another type altogether) are not a config."""
+    path = ROOT / "config" / "diffdrive.yaml"
+    ref = rolecache.cached_config(path)
+    (f,) = cache_home.glob("candrive/config-*.json")
+    key, _, body = f.read_text().split("\n", 2)
+    forged = [('"command_rate_hz":50.0', '"command_rate_hz":"50"'), ('"$":"Config"', '"$":"Role"')]
+    for old, new in forged:
+        assert old in body, old
+        f.write_text(_signed(key, body.replace(old, new)))
+        assert rolecache.cached_config(path) == ref
+        assert f.read_text().split("\n", 2)[2] == body  # rewritten

@@ -10,6 +10,7 @@ Roles are checked against the DBC by :mod:`candrive.codec.roles`.
 from __future__ import annotations
 
 import difflib
+import functools
 import math
 import os
 import re
@@ -18,8 +19,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from candrive.config import (
     CanConfig,
@@ -218,26 +217,34 @@ def load_config(path: str | os.PathLike[str], env: Mapping[str, str] | None = No
     return parse_config(text, p, env)
 
 
-class _Loader(yaml.SafeLoader):
+@functools.cache
+def _loader() -> Any:
     """Safe YAML with two changes for configs people write by hand: numbers such as
     ``1e-4`` are numbers (YAML 1.2; YAML 1.1 reads an exponent without a dot as a
     string), and aliases are refused (a few lines of nested aliases expand to gigabytes:
-    a config has no use for them)."""
+    a config has no use for them).  Built on first use: importing yaml costs a tenth of
+    a replay's start (a replay whose config is cached needs none)."""
+    import yaml
 
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()  # type: ignore[no-untyped-call]
-            raise yaml.composer.ComposerError(
-                None, None, "aliases (*name) are not allowed in a candrive config", event.start_mark
-            )
-        return super().compose_node(parent, index)
+    class Loader(yaml.SafeLoader):
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()  # type: ignore[no-untyped-call]
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    "aliases (*name) are not allowed in a candrive config",
+                    event.start_mark,
+                )
+            return super().compose_node(parent, index)
 
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+        list("-+0123456789."),
+    )
+    return Loader
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
-    list("-+0123456789."),
-)
 
 CONFIG_MAX_BYTES = 1 << 20
 
@@ -264,8 +271,10 @@ def read_regular(path: Path, max_bytes: int, what: str) -> bytes:
 
 
 def parse_config(text: str, path: Path, env: Mapping[str, str]) -> Config:
+    import yaml
+
     try:
-        data = yaml.load(text, Loader=_Loader)
+        data = yaml.load(text, Loader=_loader())
     except (RecursionError, ValueError) as e:  # nested too deep; an int of >4300 digits
         raise ConfigError(f"invalid YAML: {type(e).__name__}: {e}"[:300], file=path) from None
     except yaml.YAMLError as e:

@@ -43,9 +43,9 @@ from candrive.candump import (
 )
 from candrive.codec.classify import CLASSES, CODE
 from candrive.codec.codec import Codec
+from candrive.codec.rolecache import cached_config
 from candrive.codec.roles import load_codec
 from candrive.config import Config
-from candrive.configfile import load_config
 from candrive.errors import DataError
 from candrive.frames import (
     CAN_EFF_MASK,
@@ -722,7 +722,7 @@ def plot_trajectory(
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+    cfg = cached_config(args.config)
     start = (
         parse_pose(args.start, "--start", degrees=args.deg) if args.start else Pose(0.0, 0.0, 0.0)
     )

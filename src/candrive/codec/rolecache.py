@@ -1,4 +1,5 @@
-"""A cache of role maps, so that a short ``candrive replay`` does not pay for cantools.
+"""A cache of role maps (and of configs), so that a short ``candrive replay`` does not pay
+for cantools (nor for the YAML parser).
 
 Reading the DBC files takes cantools, and cantools imports python-can: together about
 0.1 CPU-s of start-up, as much as the replay of 300 000 frames.  A role map is plain
@@ -17,6 +18,10 @@ forged one: the directory is the user's own (mode 0700), like the config.  Where
 cache directory cannot be written, nothing is
 cached.  The directory is ``$XDG_CACHE_HOME/candrive`` (``~/.cache/candrive``); it
 holds at most :data:`MAX_ENTRIES` files.
+
+A config is kept the same way (:func:`cached_config`): parsed and validated, under a
+SHA-256 of its bytes, the path it was named by, the state file it defaults to and the
+same source files; it saves replay importing yaml.  Only a config that loaded is kept.
 """
 
 from __future__ import annotations
@@ -38,11 +43,26 @@ from candrive import __version__
 from candrive.codec.layout import MessageDef, SignalDef
 from candrive.codec.rolemap import Role, RoleMap
 from candrive.codec.roles import DBC_MAX_BYTES, CantoolsToRaw
-from candrive.config import Config, RoleSpec
-from candrive.configfile import read_regular
+from candrive.config import (
+    CanConfig,
+    Config,
+    ControlConfig,
+    J1939Config,
+    RobotConfig,
+    RoleSpec,
+    StateConfig,
+)
+from candrive.configfile import (
+    CONFIG_MAX_BYTES,
+    default_state_file,
+    load_config,
+    parse_config,
+    read_regular,
+)
 from candrive.errors import CandriveError
 
 FORMAT = 1
+_T = typing.TypeVar("_T")
 MAX_ENTRIES = 64
 MAX_FILE_BYTES = 16 << 20
 
@@ -61,12 +81,38 @@ def cached_roles(cfg: Config, build: Callable[[Config], RoleMap]) -> RoleMap:
     except (OSError, CandriveError):
         return build(cfg)  # a DBC that cannot be read: build() says why
     path = cache_dir() / f"roles-{key}.json"
-    hit = _read(path, key)
+    hit = _read(path, key, RoleMap)
     if hit is not None and _fits(hit, cfg):
         return hit
     roles = build(cfg)
     _write(path, key, roles)
     return roles
+
+
+def cached_config(path: Path, env: Mapping[str, str] | None = None) -> Config:
+    """:func:`~candrive.configfile.load_config` of ``path``, from the cache when the same
+    bytes at the same path, with the same default state file (the one thing of ``env`` a
+    config depends on), were parsed by the same candrive before; a config that does not
+    load raises as uncached (and nothing is cached)."""
+    env = os.environ if env is None else env
+    try:
+        data = read_regular(path, CONFIG_MAX_BYTES, "config")
+        text = data.decode("utf-8")
+    except (OSError, CandriveError, UnicodeDecodeError):
+        return load_config(path, env)  # it says why
+    h = hashlib.sha256(f"candrive-config {FORMAT}\0".encode())
+    h.update(_source_digest().encode())
+    h.update(f"{os.fspath(path)}\0".encode())
+    h.update(f"{default_state_file(env)}\0".encode())
+    h.update(data)
+    key = h.hexdigest()
+    file = cache_dir(env) / f"config-{key}.json"
+    hit = _read(file, key, Config)
+    if hit is not None and hit.path == path:
+        return hit
+    cfg = parse_config(text, path, env)
+    _write(file, key, cfg)
+    return cfg
 
 
 # ------------------------------------------------------------------------- key
@@ -118,8 +164,13 @@ def _key(cfg: Config) -> str:
 
 # ---------------------------------------------------------------- encode, decode
 
+# the types a cache file may hold: a role map's, and a config's
 _TYPES: dict[str, type] = {
-    c.__name__: c for c in (RoleMap, Role, RoleSpec, MessageDef, SignalDef, CantoolsToRaw)
+    c.__name__: c
+    for c in (
+        *(RoleMap, Role, RoleSpec, MessageDef, SignalDef, CantoolsToRaw),
+        *(Config, RobotConfig, CanConfig, J1939Config, ControlConfig, StateConfig),
+    )
 }
 
 
@@ -207,17 +258,17 @@ def _check(tp: Any) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, tp)
 
 
-def _read(path: Path, key: str) -> RoleMap | None:
-    """The role map in a cache file: line 1 its key, line 2 the SHA-256 of the rest."""
+def _read(path: Path, key: str, kind: type[_T]) -> _T | None:
+    """The ``kind`` in a cache file: line 1 its key, line 2 the SHA-256 of the rest."""
     try:
         raw = read_regular(path, MAX_FILE_BYTES, "cache file")
         head, digest, body = raw.split(b"\n", 2)
         if head.decode("ascii") != key or digest.decode("ascii") != _digest(body):
             return None
-        roles = decode(json.loads(body))
+        obj = decode(json.loads(body))
     except (OSError, CandriveError, ValueError, TypeError, KeyError, RecursionError):
         return None
-    return roles if isinstance(roles, RoleMap) else None
+    return obj if isinstance(obj, kind) else None
 
 
 def _fits(roles: RoleMap, cfg: Config) -> bool:
@@ -249,9 +300,9 @@ def store(cfg: Config, roles: RoleMap) -> None:
     _write(cache_dir() / f"roles-{key}.json", key, roles)
 
 
-def _write(path: Path, key: str, roles: RoleMap) -> None:
+def _write(path: Path, key: str, obj: RoleMap | Config) -> None:
     try:
-        body = json.dumps(encode(roles), separators=(",", ":")).encode()
+        body = json.dumps(encode(obj), separators=(",", ":")).encode()
     except TypeError:
         return  # nothing that cannot be read back exactly is cached
     text = f"{key}\n{_digest(body)}\n".encode() + body
@@ -259,7 +310,7 @@ def _write(path: Path, key: str, roles: RoleMap) -> None:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         import tempfile  # here: only a miss writes
 
-        fd, tmp = tempfile.mkstemp(prefix=".roles-", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=".part-", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(text)
@@ -274,7 +325,7 @@ def _write(path: Path, key: str, roles: RoleMap) -> None:
 
 def _prune(directory: Path) -> None:
     """Keep the newest :data:`MAX_ENTRIES` cache files."""
-    files = list(directory.glob("roles-*.json"))
+    files = [*directory.glob("roles-*.json"), *directory.glob("config-*.json")]
     if len(files) <= MAX_ENTRIES:
         return
 
