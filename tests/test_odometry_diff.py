@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 import pytest
@@ -360,7 +361,9 @@ def split_stream(draw: st.DrawFn) -> list[tuple[int, int, int]]:
     """Two wheels' frames in an irregular order: mostly alternating, with repeats,
     silences, glitches, counter resets, late and duplicate timestamps."""
     n = draw(st.integers(1, 700))
-    rnd = draw(st.randoms(use_true_random=False))
+    # a seeded generator, not st.randoms: each of its draws would take Hypothesis's
+    # entropy, and 700 frames of them overrun its buffer (HealthCheck.data_too_large)
+    rnd = random.Random(draw(st.integers(0, 2**64 - 1)))
     out = []
     t = 1_000_000
     raw = [2**31 - 2_000, 123]
