@@ -830,7 +830,11 @@ def _hex_bytes(nib: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
     return out
 
 
-_SAFE_EXACT_US = (1 << 32) * 1_000_000  # below: round(float(s) * 1e6) is the exact µs
+# Below 2**32 s, round(float(text) * 1e6) is the exact integer µs e: the quotient
+# fl(e / 1e6) is within ulp/2 ≤ 2**-22 of e / 1e6, so its product with 1e6 is within
+# 0.2385 of e and, rounded to a double (ulp ≤ 0.5 there), within 0.4885 (a test checks
+# ten million stamps of the top octave)
+_SAFE_EXACT_US = (1 << 32) * 1_000_000
 
 
 def _parse_template(
@@ -863,7 +867,8 @@ def _parse_template(
     for j in range(nw):
         add(_fixed_errors(words[j], tpl, j))
     m = st.shape[0]  # every row is decoded (rows that do not fit are dropped at the end)
-    # timestamp: exact integer µs, then the float rounding the reference does
+    # timestamp: exact integer µs, then the float rounding the reference does (none
+    # needed below _SAFE_EXACT_US)
     k = tpl.secs - tpl.sec_fixed
     at = 1 + tpl.sec_fixed
     base = int(tpl.line[1:at] or b"0") * 10**k

@@ -523,11 +523,11 @@ class DiffOdometry:
             d = (n_l + n_r).astype(np.float64) * step * 0.5
             theta0 = self._theta0
 
-            def mid_rad(k: IntArray) -> FloatArray:
-                return theta0 + k.astype(np.float64) * step / l * 0.5
-
-            def half_rad(k: IntArray) -> FloatArray:
+            def half_rad(k: IntArray) -> FloatArray:  # half of k counts' heading change
                 return k.astype(np.float64) * step / l * 0.5
+
+            def mid_rad(k: IntArray) -> FloatArray:
+                return theta0 + half_rad(k)
 
             dx, dy = chord_delta_lattice(d, d_prev + d_new, diff, mid_rad, half_rad)
         else:  # per-wheel steps: the same operations as _arc_per_wheel, elementwise
