@@ -330,7 +330,12 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """10 s of cangen on a foreign ID beside 100 Hz feedback and a drive, all logged."""
     require_vcan()  # a module fixture runs before the autouse check
     tmp = tmp_path_factory.mktemp("flood")
-    cfg = vcan_config(tmp)
+    # The flood can fill the emulated guest's vcan queue for seconds on a slow host: our
+    # commands are then refused (SEND_DROPPED) and the robot stands still, which the
+    # default 2 s stall timeout ends in a TIMEOUT fault (seen once on a host 1.6x slower
+    # than usual).  That says nothing about the filters under test, so the drive may
+    # wait out the flood.
+    cfg = vcan_config(tmp, control__stall_timeout_s=15.0)
     dump = Candump(tmp)
     with Monitor() as mon:
         daemon = Daemon(cfg, tmp)  # READY first, so it sees every feedback frame
