@@ -40,7 +40,8 @@ def on_lattice(
 
     When k spans fewer integers than half its length, each fn runs once per integer of
     the span and the results are gathered: the same inputs, so the same bits, for the
-    cost of a gather.  (The heading of a robot in counts spans few values in a block.)
+    cost of a gather.  (A block's half-turns in counts span few values, as the glitch
+    gate bounds them; its headings do for a robot that turns little.)
     """
     lo, hi = (int(k.min()), int(k.max())) if k.shape[0] else (0, -1)
     if not 0 < 2 * (hi - lo + 1) <= k.shape[0]:
