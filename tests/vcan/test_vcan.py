@@ -377,12 +377,11 @@ def assert_a_flood(frames: list[Any]) -> None:
     """The test's premise: the foreign frames outnumber our feedback.  Judged against
     the feedback over the same time, not per wall-clock second: the guest delivered ~800
     flood frames/s on an idle host and ~230/s beside a CPU load of 2x the cores, while
-    the 100 Hz feedback slows with the same load (to 399 frames in the 10 s flood, once,
-    on a host 1.6x slower than usual: 200 are still two seconds of a drive)."""
+    the 100 Hz feedback slows with the same load."""
     flood = [f for f in frames if f[1] == 0x101]
     t0, t1 = flood[0][0], flood[-1][0]
     feedback = [f for f in frames if f[1] == 0x100 and t0 <= f[0] <= t1]
-    assert len(flood) > len(feedback) > 200, (len(flood), len(feedback))
+    assert len(flood) > len(feedback) > 500, (len(flood), len(feedback))
 
 
 def test_flood_of_foreign_frames_loses_no_feedback(
