@@ -315,13 +315,27 @@ def csv_rows(*cols: npt.NDArray[np.float64]) -> str:
     parts: list[str] = []
     prev = 0
     for i in [*odd.tolist(), n]:
-        if i > prev:
-            text = orjson.dumps(a[prev:i], option=orjson.OPT_SERIALIZE_NUMPY)
-            parts.append(text[2:-2].replace(b"],[", b"\n").decode("ascii") + "\n")
+        for lo in range(prev, i, _ORJSON_ROWS):
+            parts.append(_orjson_rows(orjson, a[lo : min(i, lo + _ORJSON_ROWS)]))
         if i < n:
             parts.append(_repr_rows(*(a[i : i + 1, j] for j in range(len(cols)))))
         prev = i + 1
     return "".join(parts)
+
+
+_ORJSON_ROWS = 8192  # rows serialized at once: the text stays in cache
+
+
+def _orjson_rows(orjson: Any, a: npt.NDArray[np.float64]) -> str:
+    """CSV lines of the rows of ``a`` by orjson: the values as one flat JSON array
+    (``[v,v,…]``; a flat array serializes at twice the speed of a 2-D one), then every
+    row's last comma made a newline in place."""
+    text = bytearray(orjson.dumps(a.reshape(-1), option=orjson.OPT_SERIALIZE_NUMPY))
+    b = np.frombuffer(text, np.uint8)
+    ncols = a.shape[1]
+    b[np.flatnonzero(b == 44)[ncols - 1 :: ncols]] = 10  # "," → "\n"; JSON numbers hold none
+    b[-1] = 10  # the closing "]"
+    return text[1:].decode("ascii")
 
 
 @dataclass
