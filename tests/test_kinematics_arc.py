@@ -136,7 +136,9 @@ def test_lattice_twin_has_the_same_bits(
     counts: list[tuple[int, int]], k0: int, theta0: float
 ) -> None:
     """Angles that are functions of integer counts (the odometry's headings): the
-    lattice form gives chord_delta_batch's bits, on narrow and on wide ranges."""
+    lattice form gives chord_delta_batch's bits where the mid-headings span few counts,
+    and within a few ulps of 1 where they span many (the addition theorems,
+    numerics.cos_sin_affine)."""
     mid_k = np.array([k0 + a for a, _ in counts], np.int64)
     half_k = np.array([b for _, b in counts], np.int64)
     d = half_k.astype(np.float64) * 1e-4 + 0.01
@@ -149,7 +151,12 @@ def test_lattice_twin_has_the_same_bits(
 
     lx, ly = chord_delta_lattice(d, mid_k, half_k, mid_rad, half_rad)
     bx, by = chord_delta_batch(d, mid_rad(mid_k), half_rad(half_k))
-    assert np.array_equal(lx, bx) and np.array_equal(ly, by)
+    span = int(mid_k.max()) - int(mid_k.min()) + 1
+    if 2 * span <= mid_k.shape[0]:
+        assert np.array_equal(lx, bx) and np.array_equal(ly, by)
+    else:
+        tol = np.abs(d) * 8 * np.spacing(1.0)
+        assert np.all(np.abs(lx - bx) <= tol) and np.all(np.abs(ly - by) <= tol)
 
 
 @given(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), headings, st.floats(-0.5, 0.5), lengths)

@@ -11,7 +11,13 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candrive.numerics import NeumaierSum, compensated_cumsum, on_lattice, take_rows
+from candrive.numerics import (
+    NeumaierSum,
+    compensated_cumsum,
+    cos_sin_affine,
+    on_lattice,
+    take_rows,
+)
 
 
 def _exact_prefix(start: float, inc: list[float]) -> list[float]:
@@ -91,3 +97,53 @@ def test_on_lattice_is_the_function_of_every_element(ks: list[int], spread: int)
     narrow = [ks[0] + rng.randrange(spread + 1) for _ in range(3 * len(ks))] if ks else []
     _on_lattice_case(np.array(narrow, np.int64))
     _on_lattice_case(np.array(ks, np.int64))
+
+
+@settings(max_examples=120)
+@given(
+    st.integers(-(2**40), 2**40),
+    st.integers(0, 2**31),
+    st.integers(0, 3000),
+    st.floats(-3.0, 3.0),
+    st.sampled_from([1.25e-4, 1e-4 / 0.4 * 0.5, 2.5e-7]),
+)
+def test_cos_sin_affine_is_within_ulps_of_the_direct_functions(
+    lo: int, span: int, n: int, theta0: float, slope: float
+) -> None:
+    """An affine angle's cosine and sine by the addition theorems: within a few ulps of
+    cos and sin of the rounded angle itself however far out it is, the same bits where
+    the range is narrow (on_lattice), and tables of at most a quarter of its length."""
+    rng = np.random.default_rng(span + n)
+    k = lo + rng.integers(0, span + 1, n)
+    calls: list[int] = []
+
+    def value(x: np.ndarray) -> np.ndarray:
+        calls.append(x.shape[0])
+        return theta0 + x.astype(np.float64) * slope
+
+    def delta(x: np.ndarray) -> np.ndarray:
+        calls.append(x.shape[0])
+        return x.astype(np.float64) * slope
+
+    cos_v, sin_v = cos_sin_affine(k, value, delta)
+    direct = theta0 + k.astype(np.float64) * slope
+    if n and 2 * (int(k.max()) - int(k.min()) + 1) <= n:
+        assert np.array_equal(cos_v, np.cos(direct)) and np.array_equal(sin_v, np.sin(direct))
+        return
+    tol = 4 * np.spacing(1.0)
+    assert np.all(np.abs(cos_v - np.cos(direct)) <= tol)
+    assert np.all(np.abs(sin_v - np.sin(direct)) <= tol)
+    assert sum(calls) <= n + n // 4  # the tables: at most a quarter of the elements
+
+
+def test_cos_sin_affine_of_a_heading_far_out() -> None:
+    """A block of a turning robot's mid-headings near 6·10⁵ rad (10⁵ turns), where one
+    ulp of the heading is 1e-10 rad: the cosine and sine are those of the rounded
+    heading, a chord of 1 mm within 1e-18 m of the direct form's."""
+    step_rad = 1e-4 / 0.4 * 0.5
+    k = 4_800_000_000 + np.arange(20_000, dtype=np.int64) * 37
+    cos_v, sin_v = cos_sin_affine(k, lambda x: 0.25 + x * step_rad, lambda x: x * step_rad)
+    direct = 0.25 + k * step_rad
+    assert direct.min() > 5e5 and direct.max() < 7e5
+    assert np.max(np.abs(cos_v - np.cos(direct))) * 1e-3 <= 1e-18
+    assert np.max(np.abs(sin_v - np.sin(direct))) * 1e-3 <= 1e-18

@@ -1,5 +1,5 @@
-"""Compensated summation, scalar and batch; functions of integers on their range; and a
-row gather for payload arrays.
+"""Compensated summation, scalar and batch; functions of integers on their range (and
+the cosine and sine of an angle affine in one); and a row gather for payload arrays.
 
 A day of 100 Hz odometry is ~10⁷ position increments added to coordinates that may be
 kilometres from the origin; naive float summation loses ~n·ε·|x| to rounding.  Neumaier's
@@ -50,6 +50,57 @@ def on_lattice(
     v = value(np.arange(lo, hi + 1, dtype=np.int64))
     at = k - lo
     return [fn(v).take(at) for fn in fns]
+
+
+def cos_sin_affine(
+    k: IntArray,
+    value: Callable[[IntArray], FloatArray],
+    delta: Callable[[IntArray], FloatArray],
+) -> tuple[FloatArray, FloatArray]:
+    """``cos(value(k))`` and ``sin(value(k))`` for integers ``k`` and an affine angle:
+    ``value(j + r) = value(j) + delta(r)`` up to the rounding of each.
+
+    Where k spans few integers this is :func:`on_lattice`, with the same bits.  Where it
+    spans many, the angle v = value(k) is split on a two-level table, k = lo + q·M + r
+    with 0 ≤ r < M, a = value(lo + q·M), b = delta(r), and put together by the addition
+    theorems, to first order in the small remainder e = (v − a) − b (the roundings of
+    v, a and b; v − a is exact or nearly, as v and a are close):
+
+        cos v = C − e·S,   sin v = S + e·C,   C = cos a·cos b − sin a·sin b,
+                                              S = sin a·cos b + cos a·sin b.
+
+    So it is cos and sin of v itself, the rounded angle, within a few ulps of 1 (e²/2 is
+    below 1e-30), for about √span trigonometric calls and gathers, products and sums
+    per element instead of two calls each.  Where the tables would not be much smaller
+    than the array, the functions are called directly.
+    """
+    n = k.shape[0]
+    lo, hi = (int(k.min()), int(k.max())) if n else (0, -1)
+    span = hi - lo + 1
+    if 0 < 2 * span <= n:
+        cos_v, sin_v = on_lattice((np.cos, np.sin), k, value)
+        return cos_v, sin_v
+    v = value(k)
+    shift = max(1, (span.bit_length() + 1) // 2)  # M = 2**shift ≈ √span
+    nq = (span >> shift) + 1
+    if n == 0 or 4 * (nq + (1 << shift)) > n:
+        return np.cos(v), np.sin(v)
+    a = value(lo + (np.arange(nq, dtype=np.int64) << shift))
+    b = delta(np.arange(1 << shift, dtype=np.int64))
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    off = k - lo
+    q = off >> shift
+    r = off & ((1 << shift) - 1)
+    e = v - a.take(q)
+    e -= b.take(r)
+    cq, sq, cr, sr = ca.take(q), sa.take(q), cb.take(r), sb.take(r)
+    c = cq * cr
+    c -= sq * sr
+    s = sq * cr
+    s += cq * sr
+    cos_v = c - e * s
+    sin_v = s + e * c
+    return cos_v, sin_v
 
 
 class NeumaierSum:

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from candrive.numerics import on_lattice
+from candrive.numerics import cos_sin_affine, on_lattice
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -88,10 +88,15 @@ def chord_delta_lattice(
     half_rad: Callable[[IntArray], FloatArray],
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`chord_delta_batch` of ``mid_rad(mid_k)`` and ``half_rad(half_k)``, angles
-    that are elementwise functions of integers (counts), with the same bits: the
-    trigonometry runs once per integer of a range narrower than the array
-    (:func:`~candrive.numerics.on_lattice`)."""
-    cos_mid, sin_mid = on_lattice((np.cos, np.sin), mid_k, mid_rad)
+    that are elementwise functions of integers (counts), the mid-heading affine with
+    the half-turn's slope (``mid_rad(j + r) = mid_rad(j) + half_rad(r)``, as the mid
+    heading is the previous heading plus the half-turn).
+
+    The trigonometry runs once per integer of a range narrower than the array
+    (:func:`~candrive.numerics.on_lattice`), with the same bits; the mid-heading's over
+    a wider range by the addition theorems, within a few ulps of 1
+    (:func:`~candrive.numerics.cos_sin_affine`)."""
+    cos_mid, sin_mid = cos_sin_affine(mid_k, mid_rad, half_rad)
     (sinc_half,) = on_lattice((sinc_batch,), half_k, half_rad)
     return _chord_xy(d_m, sinc_half, cos_mid, sin_mid)
 
