@@ -85,6 +85,10 @@ def candump_line(draw: st.DrawFn) -> tuple[str, bool]:
 def test_bulk_parser_agrees_with_line_parser(
     lines: list[tuple[str, bool]], channel: str | None
 ) -> None:
+    _bulk_agrees_with_line_parser(lines, channel)
+
+
+def _bulk_agrees_with_line_parser(lines: list[tuple[str, bool]], channel: str | None) -> None:
     buf = "".join(ln + "\n" for ln, _ in lines).encode()
     pc = parse_chunk(buf, channel)
     parsed = {int(i): k for k, i in enumerate(pc.line_index.tolist())}
@@ -124,6 +128,111 @@ def test_bulk_parser_agrees_with_line_parser(
             assert msg.dlc in FD_LENGTHS and pc.data.shape[1] == 64
         if channel is not None:
             assert bool(pc.channel_ok[k]) == (channel_key(msg.channel) == channel_key(channel))
+
+
+@st.composite
+def one_width_block(draw: st.DrawFn) -> list[tuple[str, bool]]:
+    """Lines of one width (a log of one message), each drawn from one line by new
+    digits, and some damaged in place: a byte replaced by another, a newline or a CR
+    among them (the block is then no longer of one width)."""
+    first, ok = draw(candump_line())
+    if not ok:
+        first = "(1765509990.000000) can0 100#0011223344556677"
+    rnd = random.Random(draw(st.integers(0, 2**64 - 1)))  # not a draw per byte: too slow
+    out = []
+    for _ in range(rnd.randrange(1, 41)):
+        line = "".join(
+            rnd.choice("0123456789") if c.isdigit() and rnd.random() < 0.25 else c for c in first
+        )
+        damaged = rnd.random() < 0.1
+        if damaged:
+            pos = rnd.randrange(len(line))
+            ch = rnd.choice([*"G #().z9", "\t", "\r", "\n", "\x00"])
+            line = line[:pos] + ch + line[pos + 1 :]
+        out.append((line, damaged))
+    return out
+
+
+@settings(max_examples=200)
+@given(one_width_block(), st.sampled_from([None, "can0"]))
+def test_a_block_of_one_width_parses_as_line_by_line(
+    lines: list[tuple[str, bool]], channel: str | None
+) -> None:
+    """A block of lines of one width takes the short ways (lines split by their width,
+    fields read as strided views): the same lines, frames and malformed lines as the
+    line parser, however a line is damaged; the split is the one splitlines() gives."""
+    buf = "".join(ln + "\n" for ln, _ in lines).encode()
+    a, starts, ends = split_lines(buf)
+    got = [bytes(a[s:e]) for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+    assert got == buf.splitlines()
+    # the lines as split (a newline or CR put in makes two of one); the undamaged ones
+    # that the line parser reads must parse in bulk
+    undamaged = {ln for ln, damaged in lines if not damaged}
+    parsed = []
+    for line in (ln.decode() for ln in got):
+        try:
+            well = parse_candump_line(line) is not None and line in undamaged
+        except ValueError:
+            well = False
+        parsed.append((line, well))
+    _bulk_agrees_with_line_parser(parsed, channel)
+
+
+@pytest.mark.parametrize("regular", [True, False])
+def test_words_are_each_lines_bytes_from_any_offset(regular: bool) -> None:
+    """The bulk parser's reader: 8 bytes of each line from any byte of it, as strided
+    views (lines that follow each other) or as gathered words (lines apart)."""
+    rng = np.random.default_rng(5)
+    width = 45
+    raw = rng.integers(0, 256, 60 * (width + 1), dtype=np.uint8)
+    padded = np.zeros((raw.shape[0] + 7) // 8 * 8 + 16, np.uint8)
+    padded[: raw.shape[0]] = raw
+    aligned = padded.view("<u8")
+    st = np.arange(3, 50, dtype=np.int64) * (width + 1)
+    if not regular:
+        st = st[rng.random(st.shape[0]) < 0.6]
+    words = candump._Words(aligned, st, width)
+    assert words.regular is regular
+    for off in range(width):
+        want = [int.from_bytes(padded[s + off : s + off + 8].tobytes(), "little") for s in st]
+        got = words.at(off).tolist()
+        n = min(8, width - off)  # past the line's end the bytes may differ: masked
+        mask = (1 << (8 * n)) - 1
+        assert [g & mask for g in got] == [w & mask for w in want], off
+
+
+def test_a_log_of_one_message_takes_the_strided_reader() -> None:
+    """A block of one pinned message's lines, one width: one template part, the whole
+    block, its ID fixed (a misread would leave lines to other templates or the general
+    parser, which parse them as well, only slower)."""
+    rng = random.Random(3)
+    lines = [
+        f"(1765509990.{k * 10_000 % 10**6:06d}) can0 100#{rng.getrandbits(64):016X}"
+        for k in range(99)
+    ]
+    _agrees_with_reference(lines, frozenset({(0x100, False)}))
+    cp = parse_chunk_parts(
+        "".join(ln + "\n" for ln in lines).encode(), None, frozenset({(0x100, False)})
+    )
+    assert len(cp.parts) == 1 and cp.parts[0].one_id
+    assert cp.parts[0].line_index.tolist() == list(range(99))
+
+
+def test_lines_of_one_width_split_by_their_width_only_when_every_newline_is_there() -> None:
+    """(Blocks from read_chunks end with their terminator.)"""
+    line = b"(1765509990.000000) can0 100#0011223344556677"
+    for buf in (
+        (line + b"\n") * 5,
+        (line + b"\n") * 4 + line[:-1] + b"\n",  # one line short of the width
+        (line + b"\n") * 2 + b"\n" + line + b"\n",  # an empty line
+        (line + b"\n") * 2 + line[:10] + b"\n" + line[11:] + b"\n" + (line + b"\n"),
+        (line + b"\n") * 2 + line[:10] + b"\r" + line[11:] + b"\n",
+        (line + b"\r\n") * 3,
+        b"\n" * 4,
+    ):
+        a, starts, ends = split_lines(buf)
+        got = [bytes(a[s:e]) for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+        assert got == buf.splitlines(), buf
 
 
 def test_many_layouts_and_general_path() -> None:

@@ -245,7 +245,16 @@ def split_lines(buf: bytes) -> tuple[U8, I64, I64]:
     """(bytes, line starts, line ends without the terminator) of a block from
     :func:`read_chunks`: the lines ``buf.splitlines()`` gives."""
     a = np.frombuffer(buf, dtype=np.uint8)
-    term = np.flatnonzero(a == NL)
+    nl = a == NL
+    # a block of lines of one width (a log of one message): every newline at a
+    # multiple of the width, and no other (checked by count); no positions to search
+    width = buf.find(b"\n") + 1
+    if width > 1 and not a.shape[0] % width and b"\r" not in buf:
+        n = a.shape[0] // width
+        if nl[width - 1 :: width].all() and int(np.count_nonzero(nl)) == n:
+            starts = np.arange(0, a.shape[0], width, dtype=np.int64)
+            return a, starts, starts + (width - 1)
+    term = np.flatnonzero(nl)
     if b"\r" in buf:
         cr = np.flatnonzero(a == CR)
         nxt = np.minimum(cr + 1, a.shape[0] - 1)
@@ -766,18 +775,48 @@ def _fixed_errors(v: npt.NDArray[np.uint64], tpl: _Template, j: int) -> Any:
     return (v ^ _u(want)) & _u(fixed) if fixed else None
 
 
-def _at(words: list[npt.NDArray[np.uint64]], off: int) -> npt.NDArray[np.uint64]:
-    """The 8 bytes of each line from byte ``off`` (a funnel shift of two words)."""
-    j, r = divmod(off, 8)
-    if r == 0:
-        return words[j]
-    x = words[j] >> _u(8 * r)
-    if j + 1 < len(words):
-        x = x | (words[j + 1] << _u(64 - 8 * r))
-    return x
+class _Words:
+    """The lines at ``st``, all of one width, as 8-byte little-endian words:
+    :meth:`at` gives each line's 8 bytes from its byte ``off`` (bytes past the line's
+    end are whatever follows it; every reader masks them off).
+
+    Lines that follow each other (the block is one run of them, as in a log of one
+    message) are read as strided views of the block, one pass per field.  Others are
+    gathered as aligned words (an unaligned gather costs five times as much), joined by
+    a shift of the line's offset in its first word, and fields cut out of those words
+    with funnel shifts."""
+
+    def __init__(self, aligned: npt.NDArray[np.uint64], st: I64, width: int) -> None:
+        m = st.shape[0]
+        self.aligned, self.m, self.stride = aligned, m, width + 1
+        self.base = int(st[0]) if m else 0
+        # consecutive lines of one width start width + 1 bytes apart at least; a span
+        # of exactly that many times m − 1 means every one of them does
+        self.regular = m > 1 and int(st[-1]) - self.base == (m - 1) * self.stride
+        self.words: list[npt.NDArray[np.uint64]] = []
+        if not self.regular:
+            nw = (width + 7) // 8
+            k0 = st >> 3
+            right = (st & 7).astype(np.uint64) << _u(3)
+            left = _u(64) - right  # a shift by 64 gives 0 in numpy
+            upto = [aligned[i:].take(k0) for i in range(nw + 1)]  # a view per word
+            self.words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
+
+    def at(self, off: int) -> npt.NDArray[np.uint64]:
+        """The 8 bytes of each line from byte ``off``."""
+        if self.regular:
+            return np.ndarray((self.m,), np.uint64, self.aligned, self.base + off, (self.stride,))
+        words = self.words
+        j, r = divmod(off, 8)
+        if r == 0:
+            return words[j]
+        x = words[j] >> _u(8 * r)
+        if j + 1 < len(words):
+            x = x | (words[j + 1] << _u(64 - 8 * r))
+        return x
 
 
-def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> tuple[I64, Any]:
+def _digits(words: _Words, off: int, k: int) -> tuple[I64, Any]:
     """The ``k`` (≤ 8) decimal digits from byte ``off`` as a number (SWAR: three
     multiplies for eight digits, the simdjson method), and per line nonzero where one
     of them is no digit.
@@ -788,7 +827,7 @@ def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> tuple[I64,
     lowest invalid byte is always flagged and a valid field never is.
     """
     sh = _u(8 * (8 - k))
-    v = (_at(words, off) << sh) - (_u(0x3030303030303030) << sh)
+    v = (words.at(off) << sh) - (_u(0x3030303030303030) << sh)
     bad = ((v + (_u(0x7676767676767676) << sh)) | v) & (_u(_K * 0x80) << sh)
     v = v * _u(10) + (v >> _u(8))
     v = (
@@ -798,9 +837,7 @@ def _digits(words: list[npt.NDArray[np.uint64]], off: int, k: int) -> tuple[I64,
     return (v & _u(0xFFFFFFFF)).astype(np.int64), bad
 
 
-def _hex_digits(
-    words: list[npt.NDArray[np.uint64]], off: int, k: int, lower: bool
-) -> tuple[npt.NDArray[np.uint64], Any]:
+def _hex_digits(words: _Words, off: int, k: int, lower: bool) -> tuple[npt.NDArray[np.uint64], Any]:
     """The ``k`` (≤ 8) hex digits from byte ``off``, each byte → its value (0…15) in the
     same byte, and per line nonzero where one of them is no hex digit of the case
     ``lower`` says.
@@ -810,7 +847,7 @@ def _hex_digits(
     and c is that digit, as this names each of the 16 digits of the case once.  No step
     carries out of a byte (every sum stays below 0x100).
     """
-    x = _at(words, off)
+    x = words.at(off)
     mask = _u((1 << (8 * k)) - 1)
     if k < 8:
         x = x & mask
@@ -846,17 +883,12 @@ def _parse_template(
     accepts it — those that fit and are not good are malformed, for it to report —, the
     good lines parsed, ``line_index`` their rows in ``st``).
 
-    Each line is read as 8-byte words from its first byte (aligned gathers, joined by a
-    shift of the line's offset in its first word) and its fixed bytes checked against
-    the template word by word; fields are cut out of the words with funnel shifts and
-    their digits checked as they are decoded, with SWAR arithmetic.
+    Each line is read as 8-byte words (:class:`_Words`) and its fixed bytes checked
+    against the template word by word; its fields' digits are checked as they are
+    decoded, with SWAR arithmetic.
     """
     nw = (tpl.width + 7) // 8
-    k0 = st >> 3
-    right = (st & 7).astype(np.uint64) << _u(3)
-    left = _u(64) - right  # a shift by 64 gives 0 in numpy
-    upto = [aligned[i:].take(k0) for i in range(nw + 1)]  # a view per word: no index sums
-    words = [(upto[j] >> right) | (upto[j + 1] << left) for j in range(nw)]
+    words = _Words(aligned, st, tpl.width)
     err: Any = None
 
     def add(e: Any) -> None:
@@ -865,7 +897,7 @@ def _parse_template(
             err = e if err is None else err | e
 
     for j in range(nw):
-        add(_fixed_errors(words[j], tpl, j))
+        add(_fixed_errors(words.at(8 * j), tpl, j))
     m = st.shape[0]  # every row is decoded (rows that do not fit are dropped at the end)
     # timestamp: exact integer µs, then the float rounding the reference does (none
     # needed below _SAFE_EXACT_US)
