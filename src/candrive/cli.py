@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from candrive import __version__
 from candrive.errors import CandriveError
@@ -158,32 +159,29 @@ class _Parser(argparse.ArgumentParser):
         super().error(message)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="candrive",
-        description="Drive mobile robots over CAN: odometry, go-to-pose, log replay.",
-    )
-    parser.add_argument("--version", action="version", version=f"candrive {__version__}")
-    sub = parser.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", parser_class=_Parser
-    )
-
+def _add_check(sub: Any) -> None:
     p = sub.add_parser("check", help="validate the config and DBC, print the role map")
     _common(p)
     p.set_defaults(func=cmd_check)
 
+
+def _add_run(sub: Any) -> None:
     p = sub.add_parser("run", help="the daemon: odometry and go-to-pose on the bus")
     _common(p)
     p.add_argument("--channel", help="override can.channel")
     p.add_argument("--interface", help="override can.interface")
     p.set_defaults(func=cmd_run)
 
+
+def _add_zero(sub: Any) -> None:
     p = sub.add_parser("zero", help="send the zero command once (for ExecStopPost)")
     _common(p)
     p.add_argument("--channel", help="override can.channel")
     p.add_argument("--interface", help="override can.interface")
     p.set_defaults(func=cmd_zero)
 
+
+def _add_sim(sub: Any) -> None:
     p = sub.add_parser("sim", help="the plant simulator as a node on a bus")
     _common(p)
     p.add_argument("--channel", help="override can.channel")
@@ -204,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_sim)
 
+
+def _add_demo(sub: Any) -> None:
     p = sub.add_parser("demo", help="daemon + simulated robot on the embedded virtual bus")
     _common(p, config_required=False)
     p.add_argument(
@@ -221,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print a JSON summary on the last line")
     p.set_defaults(func=cmd_demo)
 
+
+def _add_replay(sub: Any) -> None:
     p = sub.add_parser("replay", help="replay CAN logs into a trajectory")
     _common(p)
     p.add_argument(
@@ -251,11 +253,45 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_replay)
 
-    # the operator's commands, one module each (candrive.commands)
-    from candrive.commands import calibrate, control, goal, monitor, set_pose
 
-    for module in (goal, control, set_pose, monitor, calibrate):
-        module.add_subparser(sub)
+# the built-in commands, in the order of the help, and the operator's commands, one
+# module each (candrive.commands), by the command each adds
+_BUILTIN: dict[str, Callable[[Any], None]] = {
+    "check": _add_check,
+    "run": _add_run,
+    "zero": _add_zero,
+    "sim": _add_sim,
+    "demo": _add_demo,
+    "replay": _add_replay,
+}
+OPERATOR_COMMANDS = {
+    "goal": "goal",
+    "control": "control",
+    "set-pose": "set_pose",
+    "monitor": "monitor",
+    "calibrate": "calibrate",
+}
+COMMANDS = (*_BUILTIN, *OPERATOR_COMMANDS)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser; with ``command``, one that holds that command alone
+    (what ``main`` builds when the first argument names one: the others' parsers, and
+    the modules the operator's commands import, cost 15 ms of every start)."""
+    parser = _Parser(
+        prog="candrive",
+        description="Drive mobile robots over CAN: odometry, go-to-pose, log replay.",
+    )
+    parser.add_argument("--version", action="version", version=f"candrive {__version__}")
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=_Parser
+    )
+    for name, add in _BUILTIN.items():
+        if command in (None, name):
+            add(sub)
+    for name, module in OPERATOR_COMMANDS.items():
+        if command in (None, name):
+            importlib.import_module(f"candrive.commands.{module}").add_subparser(sub)
     return parser
 
 
@@ -268,7 +304,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # numpy's OpenBLAS starts a busy-waiting thread per core on import (0.08 CPU-s here);
     # candrive does no large linear algebra, so one thread, unless the user says otherwise
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     verbose = getattr(args, "verbose", 0)
     _setup_logging(verbose)

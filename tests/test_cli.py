@@ -1,0 +1,71 @@
+"""The command line's parser: built whole, or for the one command that is run."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from candrive.cli import COMMANDS, build_parser
+
+
+def _commands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    sub = next(a for a in parser._actions if a.dest == "command")
+    return dict(sub.choices)  # type: ignore[arg-type]
+
+
+def _help(p: argparse.ArgumentParser) -> str:
+    """A parser's help and that of its sub-commands' parsers, all the way down."""
+    text = p.format_help()
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                text += f"\n[{name}]\n" + _help(child)
+    return text
+
+
+def test_the_whole_parser_holds_every_command_in_the_help_order() -> None:
+    assert list(_commands(build_parser())) == list(COMMANDS)
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_a_command_built_alone_is_the_same_parser(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """What main builds when the first argument names a command: that command's parser
+    alone, with the same help, options and defaults as in the whole parser."""
+    monkeypatch.setenv("COLUMNS", "100")
+    whole = _commands(build_parser())
+    alone = _commands(build_parser(name))
+    assert list(alone) == [name]
+    assert _help(alone[name]) == _help(whole[name])
+    assert alone[name].get_default("func") is whole[name].get_default("func")
+
+
+def test_a_replay_starts_without_the_other_commands_modules() -> None:
+    """The operator's commands (and calibration's numerics) are not imported to replay."""
+    code = (
+        "import sys; from candrive.cli import main\n"
+        "try:\n"
+        "    main(['replay', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(sorted(m for m in sys.modules if m.startswith('candrive.commands.')\n"
+        "             or m == 'candrive.calibration'))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_an_unknown_command_is_told_with_every_choice(capsys: pytest.CaptureFixture[str]) -> None:
+    from candrive.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["replya"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'replya'" in err
+    for name in COMMANDS:
+        assert f"'{name}'" in err
