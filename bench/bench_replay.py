@@ -2,13 +2,16 @@
 
     .venv/bin/python bench/bench_replay.py [--frames 2000000] [--big 10000000]
 
-One run measures, on the same machine and logs, the CPU time (user + system) and the peak
-RSS of: the baseline (can.LogReader + cantools + Python odometry), the reference path,
-the fast path without and with ``--csv`` and with the progress bar on a terminal, on a
-log of feedback alone (as a robot's log of its own bus looks), and on an articulated log
-and on split (two-message) feedback; it prints frames (or rows) per CPU-second and the
-ratios against the baseline of the same log, then the peak RSS of the fast path at
-``--big`` frames.  The start-up alone is the CPU time of replaying a one-line log.
+One run measures, on the same machine, the CPU time (user + system) and the peak RSS of
+each process, on two logs of the same length: one of 100 Hz differential feedback alone
+(as a robot's log of its own feedback looks), and a mixed one (30 % other IDs).  On the
+first: the baseline (can.LogReader + cantools + Python odometry), the fast path without
+and with ``--csv`` and with the progress bar on a terminal; on the second: the baseline,
+the reference path, the fast path without and with ``--csv``; then the fast path on an
+articulated log and on split (two-message) feedback.  It prints frames (or rows) per
+CPU-second and the ratios against the baseline of the same log, then the peak RSS of the
+fast path at ``--big`` frames.  The start-up alone is the CPU time of replaying a
+one-line log.
 """
 
 from __future__ import annotations
@@ -176,6 +179,17 @@ def make_logs(tmp: Path, n: int) -> None:
     split_log(tmp / "split.log", n)
 
 
+def report(rows: list[tuple[str, float, float, int, str, float]], n: int) -> None:
+    for name, cpu, rss, count, unit, base in rows:
+        rate = count / cpu / 1e6
+        # per frame, against the baseline's time per frame of its n-frame log
+        ratio = "" if unit == "rows" else f"  {base / n / (cpu / count):6.1f}× baseline"
+        print(
+            f"  {name:54s} {cpu:6.2f} CPU-s  {rate:6.3f} M {unit}/CPU-s{ratio}  "
+            f"peak RSS {rss:4.0f} MiB"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=2_000_000)
@@ -198,42 +212,52 @@ def main() -> None:
         log, pure, art, sp = (
             Path(tmp) / name for name in ("bench.log", "pure.log", "art.log", "split.log")
         )
-        print(
-            f"log: {n:,} frames (70 % WHEEL_ENCODERS at 100 Hz, 30 % other IDs), "
-            f"{log.stat().st_size / 1e6:.1f} MB; CPU seconds of each process, start included"
-        )
         warm_up(Path(tmp), CFG, ART_CFG, SPLIT_CFG)
         c1, _ = min(measure(replay_args(CFG, Path(tmp) / "one.log", "--json")) for _ in range(5))
-        print(f"start-up (replay of a one-line log): {c1:.3f} CPU-s")
+        print(f"CPU seconds of each process, start included; start-up alone: {c1:.3f} CPU-s")
+        csv = Path(tmp) / "out.csv"
+        rows: list[tuple[str, float, float, int, str, float]] = []
+
+        def fast(name: str, cfg: Path, path: Path, count: int, base: float, runs: int = 3) -> None:
+            cpu, rss = min(measure(replay_args(cfg, path, "--json")) for _ in range(runs))
+            rows.append((name, cpu, rss, count, "frames", base))
+
+        def with_csv(path: Path, base: float) -> None:
+            cpu, rss = min(
+                measure(replay_args(CFG, path, "--json", "--csv", str(csv))) for _ in range(3)
+            )
+            rows.append(("fast path, CSV on", cpu, rss, n, "frames", base))
+            rows.append(("fast path, CSV on (rows)", cpu, rss, count_lines(csv) - 1, "rows", base))
+
+        # the issue's log: a robot's log of its own feedback, 100 Hz, one message
+        print(f"\nfeedback-only log: {n:,} frames of WHEEL_ENCODERS at 100 Hz, ", end="")
+        print(f"{pure.stat().st_size / 1e6:.1f} MB")
+        cbp, rbp = measure([script, "--baseline-only", str(pure)])
+        rows.append(
+            ("baseline: can.LogReader + cantools + Python odometry", cbp, rbp, n, "frames", cbp)
+        )
+        fast("fast path, CSV off", CFG, pure, n, cbp)
+        with_csv(pure, cbp)
+        ct, rt = min(measure(replay_args(CFG, pure, "--json"), tty=True) for _ in range(3))
+        rows.append(("fast path, progress bar on a terminal", ct, rt, n, "frames", cbp))
+        report(rows, n)
+        rows.clear()
+        print(f"\nmixed log: {n:,} frames, 70 % WHEEL_ENCODERS at 100 Hz, 30 % other IDs, ", end="")
+        print(f"{log.stat().st_size / 1e6:.1f} MB")
         cb, rb = measure([script, "--baseline-only", str(log)])
-        rows = [("baseline: can.LogReader + cantools + Python odometry", cb, rb, n, "frames", cb)]
+        rows.append(
+            ("baseline: can.LogReader + cantools + Python odometry", cb, rb, n, "frames", cb)
+        )
         cr, rr = measure(replay_args(CFG, log, "--json", "--no-fast"))
         rows.append(("reference path (per frame)", cr, rr, n, "frames", cb))
-        cf, rf = min(measure(replay_args(CFG, log, "--json")) for _ in range(3))
-        rows.append(("fast path, CSV off", cf, rf, n, "frames", cb))
-        csv = Path(tmp) / "out.csv"
-        cc, rc = min(measure(replay_args(CFG, log, "--json", "--csv", str(csv))) for _ in range(3))
-        nrows = count_lines(csv) - 1
-        rows.append(("fast path, CSV on", cc, rc, n, "frames", cb))
-        rows.append(("fast path, CSV on (rows)", cc, rc, nrows, "rows", cb))
-        ct, rt = min(measure(replay_args(CFG, log, "--json"), tty=True) for _ in range(3))
-        rows.append(("fast path, progress bar on a terminal", ct, rt, n, "frames", cb))
-        cbp, rbp = measure([script, "--baseline-only", str(pure)])
-        rows.append(("baseline, feedback-only log", cbp, rbp, n, "frames", cbp))
-        cp, rp = min(measure(replay_args(CFG, pure, "--json")) for _ in range(3))
-        rows.append(("fast path, feedback-only log", cp, rp, n, "frames", cbp))
-        n_art = count_lines(art)
-        ca, ra = min(measure(replay_args(ART_CFG, art, "--json")) for _ in range(2))
-        rows.append(("fast path, articulated", ca, ra, n_art, "frames", cb))
-        cs, rs = min(measure(replay_args(SPLIT_CFG, sp, "--json")) for _ in range(2))
-        rows.append(("fast path, split feedback", cs, rs, n, "frames", cb))
-        for name, cpu, rss, count, unit, base in rows:
-            rate = count / cpu / 1e6
-            ratio = "" if unit == "rows" else f"  {base / n / (cpu / count):6.1f}× baseline"
-            print(
-                f"{name:54s} {cpu:6.2f} CPU-s  {rate:6.3f} M {unit}/CPU-s{ratio}  "
-                f"peak RSS {rss:4.0f} MiB"
-            )
+        fast("fast path, CSV off", CFG, log, n, cb)
+        with_csv(log, cb)
+        report(rows, n)
+        rows.clear()
+        print("\nthe other robot kind and split feedback (ratios against the mixed log's baseline)")
+        fast("fast path, articulated", ART_CFG, art, count_lines(art), cb, runs=2)
+        fast("fast path, split feedback", SPLIT_CFG, sp, n, cb, runs=2)
+        report(rows, n)
         if args.big:
             for path in (log, pure, art, sp):
                 path.unlink()
