@@ -325,9 +325,14 @@ def test_link_down_up_and_delete_recreate_during_a_drive(tmp_path: Path) -> None
     assert "lost" in out and "back: sending again" in out
 
 
+FLOOD_FEEDBACK = 600  # feedback frames the flood lasts for at least (the premise: > 500)
+FLOOD_MAX_S = 120.0
+
+
 @pytest.fixture(scope="module")
 def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """10 s of cangen on a foreign ID beside 100 Hz feedback and a drive, all logged."""
+    """cangen on a foreign ID beside 100 Hz feedback and a drive, all logged: 10 s, and
+    as long as it takes the guest's sim to send FLOOD_FEEDBACK frames meanwhile."""
     require_vcan()  # a module fixture runs before the autouse check
     tmp = tmp_path_factory.mktemp("flood")
     # The flood can fill the emulated guest's vcan queue for seconds on a slow host: our
@@ -351,6 +356,14 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             started = time.time()
             goal(1.5, -0.5, 1.0)
             time.sleep(10.0)
+            # and on until the feedback sent meanwhile makes the premise (assert_a_flood),
+            # however slowly a loaded host's guest runs the sim (it sent 399 frames in
+            # these 10 s once, where it sends ~1000)
+            mon.wait(
+                f"{FLOOD_FEEDBACK} feedback frames during the flood",
+                lambda: len(mon.of(FEEDBACK_ID, started)) >= FLOOD_FEEDBACK,
+                FLOOD_MAX_S,
+            )
             flood.send_signal(signal.SIGINT)
             flood.wait(30)
             flooded_s = time.time() - started
