@@ -51,6 +51,39 @@ def test_arrays_cache_and_single_frames_agree(
         assert cache(role, need, want, err, rtr, fd, n) is one  # and again, from the cache
 
 
+def test_the_class_table_is_the_order_for_every_combination_of_facts() -> None:
+    """class_codes gathers from a table over 9 bits of facts: it equals the tests of
+    ORDER themselves on every combination of flags, roles, expected FD flags, lengths
+    and needed lengths (0–64), and the table's own facts have their index as bits."""
+    from candrive.codec.classify import _by_tests, _class_table, _fact_bits
+
+    grids = np.meshgrid(
+        [False, True],
+        [False, True],
+        [False, True],
+        [NOT_OURS, OUTPUT, INPUT, COLLIDES],
+        np.arange(65),
+        np.arange(65),
+        [CLASSIC, FD, EITHER],
+        indexing="ij",
+    )
+    f = Facts(*(g.reshape(-1) for g in grids))
+    assert np.array_equal(class_codes(f), _by_tests(f))
+    k = np.arange(512)
+    n = np.where((k >> 3) & 1, 0, 1)
+    table_facts = Facts(
+        (k & 1).astype(bool),
+        ((k >> 1) & 1).astype(bool),
+        ((k >> 2) & 1).astype(bool),
+        (k >> 7) & 3,
+        n,
+        n + ((k >> 4) & 1),
+        (k >> 5) & 3,
+    )
+    assert np.array_equal(_fact_bits(table_facts), k)
+    assert _class_table().shape == (512,)
+
+
 def test_the_order_is_the_documented_one() -> None:
     """docs/protocol.md lists steps 1–8 in this order."""
     from candrive.codec.classify import ORDER

@@ -20,6 +20,7 @@ by PGN and source address whatever the priority (``docs/protocol.md``, "SAE J193
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -96,14 +97,57 @@ class FirstClass:
 
 def class_codes(f: Facts) -> npt.NDArray[np.int8]:
     """:func:`first_class` over arrays: one class code (index into :data:`CLASSES`) per
-    row, :data:`DECODE` where the payload decides."""
+    row, :data:`DECODE` where the payload decides.
+
+    The tests read the length only as ``n == 0`` and ``n < need``, so a frame's facts
+    are 9 bits (:func:`_fact_bits`), and its class one gather from the table of
+    :data:`ORDER` over all of them (:func:`_class_table`)."""
+    return _class_table().take(_fact_bits(f))
+
+
+def _fact_bits(f: Facts) -> npt.NDArray[np.uint16]:
+    """err, rtr, fd, n == 0 and n < need in bits 0–4, want_fd in 5–6, role in 7–8."""
+
+    def bit(x: Any, at: int) -> Any:
+        return np.asarray(x, dtype=bool).view(np.uint8) << np.uint8(at)
+
+    key = np.asarray(f.role).astype(np.uint16) << np.uint16(7)
+    key |= np.asarray(f.want_fd, dtype=np.uint16) << np.uint16(5)
+    key |= bit(f.err, 0)
+    key |= bit(f.rtr, 1)
+    key |= bit(f.fd, 2)
+    n = np.asarray(f.n)
+    key |= bit(n == 0, 3)
+    key |= bit(n < f.need, 4)
+    return key
+
+
+def _by_tests(f: Facts) -> npt.NDArray[np.int8]:
+    """The tests of :data:`ORDER` over arrays, the first true one winning."""
     n = np.shape(f.role)
     out = np.full(n, DECODE, np.int8)
-    # the last test first, so that each earlier one overwrites it: the first true wins,
-    # as np.select would have it, at a third of its cost
+    # the last test first, so that each earlier one overwrites it
     for cls, test in reversed(ORDER):
         np.putmask(out, np.broadcast_to(np.asarray(test(f), dtype=bool), n), CODE[cls])
     return out
+
+
+@cache
+def _class_table() -> npt.NDArray[np.int8]:
+    """The class code of every value of :func:`_fact_bits`, by the tests themselves, on
+    facts that have those bits (a length of 0 or 1, a need of it or one more)."""
+    k = np.arange(1 << 9)
+    n = np.where((k >> 3) & 1, 0, 1)
+    f = Facts(
+        err=(k & 1).astype(bool),
+        rtr=((k >> 1) & 1).astype(bool),
+        fd=((k >> 2) & 1).astype(bool),
+        role=(k >> 7) & 3,
+        n=n,
+        need=n + ((k >> 4) & 1),
+        want_fd=(k >> 5) & 3,
+    )
+    return _by_tests(f)  # (a test holds _fact_bits(f) == k, and the table exhaustively)
 
 
 def _key(ident: int, extended: bool) -> int:
