@@ -65,6 +65,7 @@ class Codec:
     """See the module docstring.  ``kind`` is the robot kind bound to these roles."""
 
     def __init__(self, cfg: Config, roles: RoleMap) -> None:
+        self._empty_feedback: dict[int, tuple[Any, Any, Any]] = {}
         self.cfg = cfg
         self.roles = roles
         self.kind: RobotKind = kind_class(roles.kind)(cfg, roles)
@@ -231,13 +232,25 @@ class Codec:
             key_fb |= rows
             np.putmask(fid, rows, f)
         fb_rows = np.flatnonzero(undecided & key_fb)
-        p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], take_rows(data, fb_rows))
-        codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
-        if bad.any():
-            keep = ~bad
-            fb_rows, p0, p1 = fb_rows[keep], p0[keep], p1[keep]
+        if fb_rows.shape[0]:
+            p0, p1, bad = self.kind.feedback_batch(fid[fb_rows], take_rows(data, fb_rows))
+            codes[fb_rows] = np.where(bad, _OUT_OF_RANGE, _FEEDBACK)
+            if bad.any():
+                keep = ~bad
+                fb_rows, p0, p1 = fb_rows[keep], p0[keep], p1[keep]
+        else:  # (a block's other IDs: the decoder's few dozen calls would decode nothing)
+            p0, p1, _ = self._no_feedback(data.shape[1])
         codes[undecided & ~key_fb & (role == INPUT)] = _COMMAND_INPUT
         return codes, fb_rows, p0, p1
+
+    def _no_feedback(self, width: int) -> tuple[Any, Any, Any]:
+        """The feedback decoder's answer to no rows (its dtypes), kept per data width."""
+        got = self._empty_feedback.get(width)
+        if got is None:
+            got = self._empty_feedback[width] = self.kind.feedback_batch(
+                np.zeros(0, np.int64), np.zeros((0, width), np.uint8)
+            )
+        return got
 
     def classify_one_id(
         self,
