@@ -111,7 +111,7 @@ def test_cos_sin_affine_is_within_ulps_of_the_direct_functions(
     lo: int, span: int, n: int, theta0: float, slope: float
 ) -> None:
     """An affine angle's cosine and sine by the addition theorems: within a few ulps of
-    cos and sin of the rounded angle itself however far out it is, the same bits where
+    cos and sin of the rounded angle itself (here up to 3·10⁸ rad), the same bits where
     the range is narrow (on_lattice), and tables of at most a quarter of its length."""
     rng = np.random.default_rng(span + n)
     k = lo + rng.integers(0, span + 1, n)

@@ -805,7 +805,9 @@ class _Words:
     def at(self, off: int) -> npt.NDArray[np.uint64]:
         """The 8 bytes of each line from byte ``off``."""
         if self.regular:
-            return np.ndarray((self.m,), np.uint64, self.aligned, self.base + off, (self.stride,))
+            return np.ndarray(
+                (self.m,), self.aligned.dtype, self.aligned, self.base + off, (self.stride,)
+            )
         words = self.words
         j, r = divmod(off, 8)
         if r == 0:

@@ -69,9 +69,10 @@ def cos_sin_affine(
         cos v = C − e·S,   sin v = S + e·C,   C = cos a·cos b − sin a·sin b,
                                               S = sin a·cos b + cos a·sin b.
 
-    So it is cos and sin of v itself, the rounded angle, within a few ulps of 1 (e²/2 is
-    below 1e-30), for about √span trigonometric calls and gathers, products and sums
-    per element instead of two calls each.  Where the tables would not be much smaller
+    So it is cos and sin of v itself, the rounded angle, within a few ulps of 1 while
+    the neglected e²/2 (e is about ulp(v)) is below one: for |v| up to about 1e8 rad,
+    1.6·10⁷ turns.  That costs about √span trigonometric calls, then gathers, products
+    and sums per element instead of two calls each.  Where the tables would not be much smaller
     than the array, the functions are called directly.
     """
     n = k.shape[0]

@@ -339,12 +339,13 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     # commands are then refused (SEND_DROPPED) and the robot stands still, which the
     # default 2 s stall timeout ends in a TIMEOUT fault (seen once on a host 1.6x slower
     # than usual).  That says nothing about the filters under test, so the drive may
-    # wait out the flood.
-    cfg = vcan_config(tmp, control__stall_timeout_s=15.0)
+    # wait out the flood, however long it lasts.
+    cfg = vcan_config(tmp, control__stall_timeout_s=FLOOD_MAX_S + 15.0)
     dump = Candump(tmp)
     with Monitor() as mon:
         daemon = Daemon(cfg, tmp)  # READY first, so it sees every feedback frame
         sim = Sim(cfg, tmp)
+        flood: subprocess.Popen[bytes] | None = None
         try:
             wait_feedback(mon)
             # 0x101 sits next to our feedback ID 0x100: the kernel filter must be exact.
@@ -370,6 +371,9 @@ def flood_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             mon.wait_state(STATE_ARRIVED, DRIVE_TIMEOUT_S, since=started)
             time.sleep(0.3)
         finally:
+            if flood is not None and flood.poll() is None:  # (a wait above failed)
+                flood.send_signal(signal.SIGINT)
+                flood.wait(30)
             sent_rc = sim.stop()
             time.sleep(0.5)  # (the daemon also reads what is queued when it stops)
             daemon_rc = daemon.stop()
