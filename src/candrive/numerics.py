@@ -72,8 +72,8 @@ def cos_sin_affine(
     So it is cos and sin of v itself, the rounded angle, within a few ulps of 1 while
     the neglected e²/2 (e is about ulp(v)) is below one: for |v| up to about 1e8 rad,
     1.6·10⁷ turns.  That costs about √span trigonometric calls, then gathers, products
-    and sums per element instead of two calls each.  Where the tables would not be much smaller
-    than the array, the functions are called directly.
+    and sums per element instead of two calls each.  Where the tables would not be much
+    smaller than the array, the functions are called directly.
     """
     n = k.shape[0]
     lo, hi = (int(k.min()), int(k.max())) if n else (0, -1)
