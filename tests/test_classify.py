@@ -55,7 +55,7 @@ def test_the_class_table_is_the_order_for_every_combination_of_facts() -> None:
     """class_codes gathers from a table over 9 bits of facts: it equals the tests of
     ORDER themselves on every combination of flags, roles, expected FD flags, lengths
     and needed lengths (0–64), and the table's own facts have their index as bits."""
-    from candrive.codec.classify import _by_tests, _class_table, _fact_bits
+    from candrive.codec.classify import _by_tests, _class_table, _fact_bits, _facts_of_bits
 
     grids = np.meshgrid(
         [False, True],
@@ -70,17 +70,7 @@ def test_the_class_table_is_the_order_for_every_combination_of_facts() -> None:
     f = Facts(*(g.reshape(-1) for g in grids))
     assert np.array_equal(class_codes(f), _by_tests(f))
     k = np.arange(512)
-    n = np.where((k >> 3) & 1, 0, 1)
-    table_facts = Facts(
-        (k & 1).astype(bool),
-        ((k >> 1) & 1).astype(bool),
-        ((k >> 2) & 1).astype(bool),
-        (k >> 7) & 3,
-        n,
-        n + ((k >> 4) & 1),
-        (k >> 5) & 3,
-    )
-    assert np.array_equal(_fact_bits(table_facts), k)
+    assert np.array_equal(_fact_bits(_facts_of_bits(k)), k)
     assert _class_table().shape == (512,)
 
 

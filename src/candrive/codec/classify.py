@@ -132,13 +132,11 @@ def _by_tests(f: Facts) -> npt.NDArray[np.int8]:
     return out
 
 
-@cache
-def _class_table() -> npt.NDArray[np.int8]:
-    """The class code of every value of :func:`_fact_bits`, by the tests themselves, on
-    facts that have those bits (a length of 0 or 1, a need of it or one more)."""
-    k = np.arange(1 << 9)
+def _facts_of_bits(k: npt.NDArray[np.int64]) -> Facts:
+    """Facts whose :func:`_fact_bits` are ``k`` (a length of 0 or 1, a need of it or
+    one more)."""
     n = np.where((k >> 3) & 1, 0, 1)
-    f = Facts(
+    return Facts(
         err=(k & 1).astype(bool),
         rtr=((k >> 1) & 1).astype(bool),
         fd=((k >> 2) & 1).astype(bool),
@@ -147,7 +145,13 @@ def _class_table() -> npt.NDArray[np.int8]:
         need=n + ((k >> 4) & 1),
         want_fd=(k >> 5) & 3,
     )
-    return _by_tests(f)  # (a test holds _fact_bits(f) == k, and the table exhaustively)
+
+
+@cache
+def _class_table() -> npt.NDArray[np.int8]:
+    """The class code of every value of :func:`_fact_bits`, by the tests themselves (a
+    test holds the table to them on every combination of facts)."""
+    return _by_tests(_facts_of_bits(np.arange(1 << 9)))
 
 
 def _key(ident: int, extended: bool) -> int:
