@@ -43,11 +43,34 @@ def on_lattice(
     cost of a gather.  (A block's half-turns in counts span few values, as the glitch
     gate bounds them; its headings do for a robot that turns little.)
     """
-    lo, hi = (int(k.min()), int(k.max())) if k.shape[0] else (0, -1)
-    if not 0 < 2 * (hi - lo + 1) <= k.shape[0]:
+    lo, span = _span(k)
+    if not _narrow(span, k.shape[0]):
         v = value(k)
         return [fn(v) for fn in fns]
-    v = value(np.arange(lo, hi + 1, dtype=np.int64))
+    return _tabled(fns, k, value, lo, span)
+
+
+def _span(k: IntArray) -> tuple[int, int]:
+    """The least integer of ``k`` and how many integers its range holds (0 if empty)."""
+    if not k.shape[0]:
+        return 0, 0
+    lo = int(k.min())
+    return lo, int(k.max()) - lo + 1
+
+
+def _narrow(span: int, n: int) -> bool:
+    """Whether a range of ``span`` integers is worth a table for ``n`` elements."""
+    return 0 < 2 * span <= n
+
+
+def _tabled(
+    fns: Sequence[Callable[[FloatArray], FloatArray]],
+    k: IntArray,
+    value: Callable[[IntArray], FloatArray],
+    lo: int,
+    span: int,
+) -> list[FloatArray]:
+    v = value(np.arange(lo, lo + span, dtype=np.int64))
     at = k - lo
     return [fn(v).take(at) for fn in fns]
 
@@ -76,10 +99,9 @@ def cos_sin_affine(
     smaller than the array, the functions are called directly.
     """
     n = k.shape[0]
-    lo, hi = (int(k.min()), int(k.max())) if n else (0, -1)
-    span = hi - lo + 1
-    if 0 < 2 * span <= n:
-        cos_v, sin_v = on_lattice((np.cos, np.sin), k, value)
+    lo, span = _span(k)
+    if _narrow(span, n):
+        cos_v, sin_v = _tabled((np.cos, np.sin), k, value, lo, span)
         return cos_v, sin_v
     v = value(k)
     shift = max(1, (span.bit_length() + 1) // 2)  # M = 2**shift ≈ √span
