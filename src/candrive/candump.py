@@ -246,16 +246,17 @@ def split_lines(buf: bytes) -> tuple[U8, I64, I64]:
     :func:`read_chunks`: the lines ``buf.splitlines()`` gives."""
     a = np.frombuffer(buf, dtype=np.uint8)
     nl = a == NL
+    crs = b"\r" in buf
     # a block of lines of one width (a log of one message): every newline at a
     # multiple of the width, and no other (checked by count); no positions to search
     width = buf.find(b"\n") + 1
-    if width > 1 and not a.shape[0] % width and b"\r" not in buf:
+    if width > 1 and not a.shape[0] % width and not crs:
         n = a.shape[0] // width
         if nl[width - 1 :: width].all() and int(np.count_nonzero(nl)) == n:
             starts = np.arange(0, a.shape[0], width, dtype=np.int64)
             return a, starts, starts + (width - 1)
     term = np.flatnonzero(nl)
-    if b"\r" in buf:
+    if crs:
         cr = np.flatnonzero(a == CR)
         nxt = np.minimum(cr + 1, a.shape[0] - 1)
         bare = cr[(cr + 1 == a.shape[0]) | (a[nxt] != NL)]
@@ -266,7 +267,7 @@ def split_lines(buf: bytes) -> tuple[U8, I64, I64]:
         starts[0] = 0
         starts[1:] = term[:-1] + 1
     ends = term.astype(np.int64)
-    if b"\r" not in buf:
+    if not crs:
         return a, starts, ends
     # a CR before the LF belongs to the terminator
     nz = ends > starts
