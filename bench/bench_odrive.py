@@ -20,6 +20,7 @@ import dataclasses
 import logging
 import math
 import random
+import shutil
 import struct
 import tempfile
 import time
@@ -118,6 +119,7 @@ async def trials(n: int, heartbeat_s: float, error_rate_s: float, seed: int) -> 
         await tasks[1]
         tasks[2].cancel()
         host.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import os
+import shutil
 import socket
 import tempfile
 import uuid
@@ -52,6 +54,9 @@ os.environ.setdefault(
 )
 CACHE_HOME = Path(tempfile.mkdtemp(prefix="candrive-test-cache-"))
 os.environ["XDG_CACHE_HOME"] = str(CACHE_HOME)
+# both scratch folders go with the session (a suite run leaves nothing in /tmp)
+for _scratch in (STATE_HOME, CACHE_HOME):
+    atexit.register(shutil.rmtree, _scratch, ignore_errors=True)
 os.environ.pop("STATE_DIRECTORY", None)
 
 
