@@ -145,7 +145,7 @@ def cpu_per_frame() -> tuple[float, float]:
             )
             t0 = time.process_time()
             task = asyncio.create_task(d.run())
-            while d.frames_received < N:
+            while d.totals.received < N:
                 await asyncio.sleep(0.01)
             t = (time.process_time() - t0) / N * 1e6
             d.request_stop()
@@ -333,7 +333,7 @@ def cpu_per_frame_socket(n: int, gap_ns: int) -> tuple[float, float, float, floa
                 t0, w0 = time.process_time(), time.monotonic()
                 r0 = reads[0]
                 feeder.start()
-                while d.frames_received < n:
+                while d.totals.received < n:
                     await asyncio.sleep(POLL_S)
                 cpu, wall = time.process_time() - t0, time.monotonic() - w0
                 nreads = reads[0] - r0

@@ -99,8 +99,8 @@ def test_the_daemon_on_udp_multicast_takes_no_frame_of_its_own_for_another_node(
         cfg = daemon_config(tmp_path)
         async with running(cfg, interface="udp_multicast", channel=group()) as (daemon, _, host):
             assert await wait_for(lambda: daemon.core.has_feedback, 10)
-            sent = daemon.frames_sent
-            assert await wait_for(lambda: daemon.frames_sent >= sent + 100, 10)
+            sent = daemon.totals.sent
+            assert await wait_for(lambda: daemon.totals.sent >= sent + 100, 10)
             assert await wait_for(lambda: len(host.frames(0x180)) >= 20, 5)  # POSE arrives
             snap = daemon.core.snapshot(time.monotonic())
             assert snap.frames["own_output"] == 0 and snap.frames["feedback"] > 50

@@ -299,13 +299,13 @@ def assert_totals_add_up(daemon: Any) -> None:
     assert formed > 0 and formed == sum(parts), line
     c = daemon.core.counters
     assert parts == [
-        daemon.frames_sent,
+        daemon.totals.sent,
         c.send_dropped,
-        daemon.frames_lost_with_bus,
+        daemon.totals.lost_with_bus,
         c.withheld_at_stop,
-        daemon.frames_left_queued,
+        daemon.totals.left_queued,
     ]
-    assert daemon.zero_frames_at_stop == 3  # one command frame per zero, three times
+    assert daemon.totals.zero_at_stop == 3  # one command frame per zero, three times
 
 
 @pytest.mark.parametrize("abstract", [False, True])
@@ -594,7 +594,7 @@ def test_fault_injection(tmp_path: Path) -> None:
                 if k % 200 == 0:
                     await asyncio.sleep(0.001)
             assert await wait_for(
-                lambda: daemon.frames_received + daemon.frames_filtered >= sent + n_each, 120
+                lambda: daemon.totals.received + daemon.frames_filtered >= sent + n_each, 120
             )
             await asyncio.sleep(0.2)
             frames = daemon.core.snapshot(0.0).frames
@@ -815,7 +815,7 @@ def test_a_backlog_is_read_at_once_and_equals_frame_by_frame(
     assert d.core is not None
     counts = d.core.snapshot(0.0).frames
     # (frames sent back to back can share a microsecond: those are non_monotonic)
-    assert counts["feedback"] + counts["non_monotonic"] == n == d.frames_received
+    assert counts["feedback"] + counts["non_monotonic"] == n == d.totals.received
     assert counts["feedback"] > n // 2
     # the first 64 of a burst by recvmsg, the rest as arrays (after an empty read, the
     # next burst starts with recvmsg again)

@@ -97,55 +97,101 @@ def bus_run(
     """One square through a running daemon: RESET_POSE, the four goals (each followed
     to arrival on DRIVE_STATUS), the drive's feedback counted alongside by an odometry
     of our own (the same codec and gate), and the daemon's POSE at the end."""
-    from candrive.core.ingest import Ingest
     from candrive.frames import HostCommand
-    from candrive.host.busclient import Telemetry
-    from candrive.odometry import Outcome
 
-    tel = Telemetry(client.decoder)
-    drive = facts.counting()
-    ingest = Ingest(client.robot, odometry=drive.odometry)
     assert facts.umbmark  # a robot with wheels: its counts are what UMBmark re-integrates
-    rec = RunRecord(direction, ok=False)
-    # feedback time (s) of the last update that moved a wheel, and of the last update
-    motion = {"moved": -1.0, "last": -1.0}
+    run = _BusSquare(client, facts, direction, clock)
+    rec = run.rec
+    if not run.wait_status(lambda: True, 2.0):
+        rec.why = f"no DRIVE_STATUS on {client.interface}/{client.channel}: is the daemon running?"
+        return rec
+    client.control(HostCommand.RESET_POSE)
+    if not run.wait_status(run.at_origin, 5.0):
+        rec.why = f"the pose was not reset (state {run.tel.get('status_state')})"
+        return rec
+    rec.counts_l.clear()
+    rec.counts_r.clear()
+    tracker = GoalTracker(goal_timeout_s, lag_s=BUS_LAG_S, ignored_after_s=BUS_IGNORED_AFTER_S)
+    for goal in square_goals(side_m, direction):
+        out = run.drive_to(goal, tracker)
+        if not out.reached:
+            rec.why = f"goal {goal} not reached: {_why(out)}"
+            return rec
 
-    def pump(until: float) -> None:
-        while clock() < until:
-            msg = client.recv(0.05)
+    # the end: the robot standing still (no wheel count has changed over settle_s of
+    # feedback time, during which the daemon's POSE, every 20 ms, has caught up), not a
+    # fixed wait: a heavy robot, or a loaded computer, takes longer to stop
+    if not run.wait_status(lambda: run.last_s - run.moved_s >= settle_s, goal_timeout_s):
+        rec.why = f"the robot did not stand still for {settle_s:g} s after the last goal"
+        return rec
+    tel = run.tel
+    x, y, th = tel.get("pose_x"), tel.get("pose_y"), tel.get("pose_theta")
+    if x is None or y is None or th is None or len(rec.counts_l) < 2:
+        rec.why = "no POSE or no feedback seen during the run"
+        return rec
+    rec.odometry_end = Pose(x, y, th)
+    rec.ok = True
+    return rec
+
+
+class _BusSquare:
+    """What :func:`bus_run` hears on the bus: the daemon's outputs (:class:`Telemetry`)
+    and the drive's feedback, re-integrated into :attr:`rec`'s counts."""
+
+    def __init__(
+        self, client: Any, facts: CalibrationFacts, direction: str, clock: Callable[[], float]
+    ) -> None:
+        from candrive.core.ingest import Ingest
+        from candrive.host.busclient import Telemetry
+
+        self.client = client
+        self.clock = clock
+        self.tel = Telemetry(client.decoder)
+        self.drive = facts.counting()
+        self.ingest = Ingest(client.robot, odometry=self.drive.odometry)
+        self.rec = RunRecord(direction, ok=False)
+        # feedback time (s) of the last update that moved a wheel, and of the last update
+        self.moved_s = -1.0
+        self.last_s = -1.0
+
+    def pump(self, until: float) -> None:
+        """Read the bus until ``until`` or the next DRIVE_STATUS."""
+        from candrive.odometry import Outcome as Update
+
+        rec = self.rec
+        while self.clock() < until:
+            msg = self.client.recv(0.05)
             if msg is None or msg.is_error_frame or msg.is_remote_frame:
                 continue
-            now = clock()
-            group = tel.feed(msg.arbitration_id, bytes(msg.data), now, msg.is_extended_id)
+            now = self.clock()
+            group = self.tel.feed(msg.arbitration_id, bytes(msg.data), now, msg.is_extended_id)
             if group == "feedback":
-                _, outcome = ingest.frame(msg, round(msg.timestamp * 1e6))
-                if outcome is Outcome.UPDATE:
-                    counts = drive.cumulative_counts
+                _, outcome = self.ingest.frame(msg, round(msg.timestamp * 1e6))
+                if outcome is Update.UPDATE:
+                    counts = self.drive.cumulative_counts
                     assert counts is not None
                     n_l, n_r = counts
                     t_s = msg.timestamp
                     if not rec.counts_l or (n_l, n_r) != (rec.counts_l[-1], rec.counts_r[-1]):
-                        motion["moved"] = t_s
-                    motion["last"] = t_s
+                        self.moved_s = t_s
+                    self.last_s = t_s
                     rec.counts_l.append(n_l)
                     rec.counts_r.append(n_r)
             if group == "status":
                 return
 
-    def wait_status(cond: Callable[[], bool], timeout: float) -> bool:
-        end = clock() + timeout
-        while clock() < end:
-            pump(end)
-            if "status" in tel.seen and cond():
+    def wait_status(self, cond: Callable[[], bool], timeout: float) -> bool:
+        """True once a DRIVE_STATUS has been seen with ``cond`` true, within ``timeout``."""
+        end = self.clock() + timeout
+        while self.clock() < end:
+            self.pump(end)
+            if "status" in self.tel.seen and cond():
                 return True
         return False
 
-    if not wait_status(lambda: True, 2.0):
-        rec.why = f"no DRIVE_STATUS on {client.interface}/{client.channel}: is the daemon running?"
-        return rec
-    client.control(HostCommand.RESET_POSE)
-
-    def at_origin() -> bool:
+    def at_origin(self) -> bool:
+        """The daemon's pose reset: IDLE or ARRIVED at (0, 0) within 1 mm."""
+        tel = self.tel
         x, y = tel.get("pose_x"), tel.get("pose_y")
         return (
             tel.get("status_state") in (State.IDLE, State.ARRIVED)
@@ -155,47 +201,22 @@ def bus_run(
             and abs(y) < 1e-3
         )
 
-    if not wait_status(at_origin, 5.0):
-        rec.why = f"the pose was not reset (state {tel.get('status_state')})"
-        return rec
-    rec.counts_l.clear()
-    rec.counts_r.clear()
-    tracker = GoalTracker(goal_timeout_s, lag_s=BUS_LAG_S, ignored_after_s=BUS_IGNORED_AFTER_S)
-    for goal in square_goals(side_m, direction):
-        before = tel.status()
+    def drive_to(self, goal: tuple[float, float, float], tracker: GoalTracker) -> Outcome:
+        """Send ``goal`` and follow it on DRIVE_STATUS to its outcome."""
+        before = self.tel.status()
         assert before is not None  # a DRIVE_STATUS has been seen
-        client.goal(*goal)
-        tracker.send(clock(), before.goals_reached)
-        out = None
-        while out is None:
-            now = clock()
+        self.client.goal(*goal)
+        tracker.send(self.clock(), before.goals_reached)
+        while True:
+            now = self.clock()
             if now >= tracker.deadline:
-                out = tracker.give_up(now)
-                break
-            pump(tracker.deadline)
-            status = tel.status()
+                return tracker.give_up(now)
+            self.pump(tracker.deadline)
+            status = self.tel.status()
             if status is not None and status.t >= now:  # a DRIVE_STATUS pump returned on
                 out = tracker.observe(status)
-        if not out.reached:
-            rec.why = f"goal {goal} not reached: {_why(out)}"
-            return rec
-
-    # the end: the robot standing still (no wheel count has changed over settle_s of
-    # feedback time, during which the daemon's POSE, every 20 ms, has caught up), not a
-    # fixed wait: a heavy robot, or a loaded computer, takes longer to stop
-    def still() -> bool:
-        return motion["last"] - motion["moved"] >= settle_s
-
-    if not wait_status(still, goal_timeout_s):
-        rec.why = f"the robot did not stand still for {settle_s:g} s after the last goal"
-        return rec
-    x, y, th = tel.get("pose_x"), tel.get("pose_y"), tel.get("pose_theta")
-    if x is None or y is None or th is None or len(rec.counts_l) < 2:
-        rec.why = "no POSE or no feedback seen during the run"
-        return rec
-    rec.odometry_end = Pose(x, y, th)
-    rec.ok = True
-    return rec
+                if out is not None:
+                    return out
 
 
 def _why(out: Outcome) -> str:

@@ -155,10 +155,9 @@ def _finite_in(name: str, value: float, lo: float, hi: float, *, open_lo: bool =
 
 
 # ---------------------------------------------------------------------- umbmark
-def run_umbmark(args: argparse.Namespace) -> int:
-    from candrive.calibration.facts import UMBMARK_KEYS, facts_for
-    from candrive.calibration.files import read_errors, write_errors
-
+def _check_umbmark_options(args: argparse.Namespace) -> None:
+    """``calibrate umbmark``'s options in range and not contradicting each other, before
+    anything is driven (exit 2 otherwise)."""
     if args.side is not None:
         _finite_in("--side", args.side, 0.0, MAX_SIDE_M, open_lo=True)
     if not 1 <= args.runs <= 1000:
@@ -181,6 +180,49 @@ def run_umbmark(args: argparse.Namespace) -> int:
         _finite_in(
             "--plant-wheel-separation", args.plant_wheel_separation, 0.0, 100.0, open_lo=True
         )
+
+
+def _umbmark_json(
+    fitted: dict[str, float],
+    unc: tuple[float, ...] | None,
+    stats: RunStats,
+    after: RunStats,
+    res: UmbmarkResult,
+    e_before: float,
+    e_after: float,
+    side: float,
+    refused: list[str],
+) -> None:
+    """``calibrate umbmark --json``: the fit, the errors before and after, and why it was
+    refused (null when it was not)."""
+    from candrive.calibration.facts import UMBMARK_KEYS
+
+    print(
+        json.dumps(
+            {
+                "fitted": fitted,
+                "uncertainty": None if unc is None else dict(zip(UMBMARK_KEYS, unc, strict=True)),
+                "residual_before_m": stats.rms(),
+                "residual_after_m": after.rms(),
+                "e_d": res.e_d,
+                "e_b": res.e_b,
+                "e_max_syst_before_m": e_before,
+                "e_max_syst_after_m": e_after,
+                "alpha_rad": res.alpha_rad,
+                "beta_rad": res.beta_rad,
+                "side_m": side,
+                "runs": stats.runs,
+                "refused": refused or None,
+            }
+        )
+    )
+
+
+def run_umbmark(args: argparse.Namespace) -> int:
+    from candrive.calibration.facts import UMBMARK_KEYS, facts_for
+    from candrive.calibration.files import read_errors, write_errors
+
+    _check_umbmark_options(args)
     cfg = load_config(args.config)
     robot = load_robot(cfg)
     facts = facts_for(cfg, robot)
@@ -240,27 +282,7 @@ def run_umbmark(args: argparse.Namespace) -> int:
             "systematic ones UMBmark corrects (mixed up directions or axes?)"
         )
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "fitted": fitted,
-                    "uncertainty": None
-                    if unc is None
-                    else dict(zip(UMBMARK_KEYS, unc, strict=True)),
-                    "residual_before_m": stats.rms(),
-                    "residual_after_m": after.rms(),
-                    "e_d": res.e_d,
-                    "e_b": res.e_b,
-                    "e_max_syst_before_m": e_before,
-                    "e_max_syst_after_m": e_after,
-                    "alpha_rad": res.alpha_rad,
-                    "beta_rad": res.beta_rad,
-                    "side_m": side,
-                    "runs": stats.runs,
-                    "refused": refused or None,
-                }
-            )
-        )
+        _umbmark_json(fitted, unc, stats, after, res, e_before, e_after, side, refused)
     if refused:
         raise CalibrationRefused(
             "not written: "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import textwrap
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -18,6 +19,7 @@ from candrive.robot import Robot
 __all__ = ["WIDTH", "add_subparser", "render", "run"]
 
 WIDTH = 100  # the role map's lines, unless --wide
+Write = Callable[[str], None]  # one of check's lines (or several), wrapped at WIDTH
 
 
 def add_subparser(sub: Any) -> None:
@@ -72,8 +74,10 @@ def _fit(parts: list[str], indent: int, width: int = WIDTH) -> list[str]:
 
 
 def render(cfg: Config, robot: Robot, out: TextIO, *, wide: bool = False) -> None:
+    """``candrive check``'s report of ``robot`` (docs/configuration.md): the files, the
+    feedback, the outputs, the drives, the J1939 node, then the roles by message (or
+    ``wide``, one table) and the notes."""
     codec = robot.codec
-    decoder = robot.decoder
     rm = codec.roles
     kind = robot.facts
     nodes = " ".join(rm.nodes) or "(none)"
@@ -96,6 +100,29 @@ def render(cfg: Config, robot: Robot, out: TextIO, *, wide: bool = False) -> Non
         brs = "with" if cfg.can.fd_brs else "without"
         w(f"bus      CAN FD: FD messages are sent {brs} bit-rate switch (can.fd_brs)\n")
     w(f"robot    {kind.name}\n")
+    _feedback(cfg, robot, w)
+    w(
+        f"outputs  POSE every {rm.output_cycle_s['pose'] * 1e3:g} ms, VELOCITY every "
+        f"{rm.output_cycle_s['velocity'] * 1e3:g} ms, DRIVE_STATUS every "
+        f"{rm.output_cycle_s['status'] * 1e3:g} ms; commands at "
+        f"{cfg.control.command_rate_hz:g} Hz\n\n"
+    )
+    if robot.devices is not None:
+        _drives(cfg, robot, w)
+    several = len(cfg.can.dbc) > 1  # then each role's file is shown
+    _j1939_node(cfg, robot, w)
+    if wide:
+        _role_table(robot, several, w)
+    else:
+        _by_message(robot, several, w)
+    _notes(robot, w)
+
+
+def _feedback(cfg: Config, robot: Robot, w: Write) -> None:
+    """The feedback messages, their cycle and timeout, and how they are decoded."""
+    rm = robot.codec.roles
+    decoder = robot.decoder
+    kind = robot.facts
     fb = [rm[n] for n in kind.feedback_roles]
     msgs = sorted({(r.message.frame_id, r.message.name, r.message.cycle_time) for r in fb})
     how = decoder.layout
@@ -122,15 +149,11 @@ def render(cfg: Config, robot: Robot, out: TextIO, *, wide: bool = False) -> Non
     for line in decoder.describe():
         w(f"         {line}\n")
     w(f"         decoder: {', '.join(decoder.decoders_used())}\n")
-    w(
-        f"outputs  POSE every {rm.output_cycle_s['pose'] * 1e3:g} ms, VELOCITY every "
-        f"{rm.output_cycle_s['velocity'] * 1e3:g} ms, DRIVE_STATUS every "
-        f"{rm.output_cycle_s['status'] * 1e3:g} ms; commands at "
-        f"{cfg.control.command_rate_hz:g} Hz\n\n"
-    )
-    if robot.devices is not None:
-        _drives(cfg, robot, w)
-    several = len(cfg.can.dbc) > 1  # then each role's file is shown
+
+
+def _j1939_node(cfg: Config, robot: Robot, w: Write) -> None:
+    """Our J1939 source address, the NAME claimed and the DM1 sources, if any."""
+    rm = robot.codec.roles
     if rm.j1939_address is not None:
         src_a = "can.j1939.address" if cfg.can.j1939.address is not None else "the DBC's IDs"
         w(f"j1939    our source address 0x{rm.j1939_address:02X} ({src_a})\n")
@@ -144,10 +167,13 @@ def render(cfg: Config, robot: Robot, out: TextIO, *, wide: bool = False) -> Non
         if node is not None and node.sources:
             w(f"         DM1 read from {', '.join(node.sources.values())}\n")
         w("\n")
-    if not wide:
-        _by_message(robot, several, w)
-        _notes(robot, w)
-        return
+
+
+def _role_table(robot: Robot, several: bool, w: Write) -> None:
+    """``--wide``: every role in one table, a row each."""
+    codec = robot.codec
+    rm = codec.roles
+    kind = robot.facts
     rows: list[tuple[str, ...]] = [
         ("role", "dir", "message", "id", "j1939", "fd", "signal", "bits", "conversion", "cycle")
     ]
@@ -186,10 +212,9 @@ def render(cfg: Config, robot: Robot, out: TextIO, *, wide: bool = False) -> Non
         w("  ".join(c.ljust(widths[i]) for i, c in enumerate(cells)).rstrip() + "\n")
         if k == 0:
             w("  ".join("-" * x for x in widths) + "\n")
-    _notes(robot, w)
 
 
-def _drives(cfg: Config, robot: Robot, w: Any) -> None:
+def _drives(cfg: Config, robot: Robot, w: Write) -> None:
     """The drives as devices: their nodes and COB-IDs, the PDOs, every SDO request of the
     bring-up, candrive's heartbeat and SYNC; with ``drive.eds`` each drive checked
     against its EDS/DCF (a problem is exit 78)."""
@@ -260,7 +285,7 @@ def _roles_in_order(robot: Robot) -> list[str]:
     return [*kind.feedback_roles, *kind.command_roles, *INPUT_ROLES, *OUTPUT_ROLES]
 
 
-def _by_message(robot: Robot, several: bool, w: Any) -> None:
+def _by_message(robot: Robot, several: bool, w: Write) -> None:
     """The role map in at most :data:`WIDTH` columns: each message (ID, direction,
     cycle, J1939 fields, FD, file) and under it its roles (signal, bits, conversion)."""
     codec = robot.codec
@@ -306,7 +331,7 @@ def _by_message(robot: Robot, several: bool, w: Any) -> None:
             w(f"\n{n}: (none)\n")
 
 
-def _notes(robot: Robot, w: Any) -> None:
+def _notes(robot: Robot, w: Write) -> None:
     notes = list(robot.notes)
     for note in notes:
         w(f"\nnote: {note}")

@@ -20,6 +20,12 @@ dispatcher over named machines, each in its own module:
   ``dm1_sources``: the address claim, which gates every other frame, and the watched
   ECUs' DM1s.
 
+Around them: the **frame dispatch** (:mod:`candrive.core.dispatch`) routes what is
+received to its machine, the **operator's inputs** (:mod:`candrive.core.operator`) act
+on goals and commands, and :mod:`candrive.core.facts` turns what the watch, the link,
+the drives and the J1939 node found into the supervisor's faults, held warnings and
+log lines.
+
 The asyncio daemon and the lockstep simulation drive it with these verbs:
 
 * :meth:`DriveCore.receive` with received frames: a sequence of ``(frame, t_us, rx_s)``
@@ -48,33 +54,23 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
 
-import numpy as np
-
-from candrive.codec.classify import CODE
 from candrive.config import Config
-from candrive.control.supervisor import Fault, Goal, State, Supervisor, Warn
+from candrive.control.supervisor import Fault, State, Supervisor, Warn
 from candrive.core.devices import DeviceSupervisor
+from candrive.core.dispatch import VECTOR_MIN, FrameDispatch, Received
+from candrive.core.facts import DriveFaults, FeedbackFacts, LinkFacts
 from candrive.core.hold import WarningHold
-from candrive.core.ingest import Fed, Ingest, interleave, pose_input
+from candrive.core.ingest import Ingest
 from candrive.core.j1939 import J1939Node
-from candrive.core.link import Fact, Link, LinkHealth
+from candrive.core.link import Fact, Link
+from candrive.core.operator import OperatorInputs
 from candrive.core.schedule import AliveCounter, OutputSchedule
-from candrive.core.watch import NO_FEEDBACK_WARN_S, Change, FeedbackWatch
+from candrive.core.watch import FeedbackWatch
 from candrive.devices.canopen import SYNC_ID
 from candrive.frames import (
-    CanFrame,
-    ControlInput,
-    ErrorReport,
-    FeedbackSample,
     FrameArrays,
-    FrameClass,
-    GoalInput,
-    HostCommand,
     OutFrame,
-    SetPoseInput,
-    error_report,
 )
 from candrive.kinds.parts import Raws
 from candrive.kinematics import Pose
@@ -94,10 +90,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 STOP_ZEROS = 3  # the stop sends the zero command this many times, one period apart
-VECTOR_MIN = 64  # frames read together that are classified and decoded as arrays
-_FEEDBACK = CODE[FrameClass.FEEDBACK]
-
-Received = tuple[CanFrame, int, float]  # (frame, t_us, rx_s)
 
 
 class SendResult(Enum):
@@ -178,7 +170,6 @@ class DriveCore:
         self._watch = FeedbackWatch(
             [m.name for m in robot.decoder.messages], robot.roles.feedback_timeout_s
         )
-        self._link = LinkHealth()
         self._hold = WarningHold()
         self._outputs_due = OutputSchedule(robot.roles.output_cycle_s)
         self._alive = AliveCounter(self.codec.alive_modulus())
@@ -186,15 +177,24 @@ class DriveCore:
         self._log = LogThrottle(log)  # every line a frame can trigger goes through it
         self._stopping = False
         self._stop_steps = 0
-        self._counts_checked = False
-        self._unavailable_said = False
         parts = robot.devices
         self._devices = None if parts is None else DeviceSupervisor(parts)
-        self._device_causes = Fault.NONE
-        # the drives' lines: a bring-up's steps come in bursts; per wheel
-        self._device_log = LogThrottle(log, 10.0, burst=20)
         self._j1939 = None if robot.j1939 is None else J1939Node(robot.j1939)
-        self._j1939_causes = Fault.NONE
+        self._drive_faults = DriveFaults(self._ctl, self._hold, log)
+        self._link = LinkFacts(self._ctl, self._hold, log, self._log, self.bus)
+        self._feedback_facts = FeedbackFacts(
+            self._watch, self._ctl, log, self._log, self._expecting, self._odo.last_raw,
+            self.saved_counts,
+        )  # fmt: skip
+        self._operator = OperatorInputs(
+            self._ctl, self._odo, self._devices, self._hold, log, self._log,
+            lambda: self.has_feedback, self._goal_refused, self._goal_ignored,
+        )  # fmt: skip
+        self._dispatch = FrameDispatch(
+            lambda: self.codec, self._ingest, self._watch, self._hold, self._link,
+            self._operator, self._devices, self._j1939, self._j1939_facts, self._log,
+            lambda: self.pose,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ state
     @property
@@ -237,12 +237,12 @@ class DriveCore:
 
     @property
     def link_state(self) -> Link:
-        return self._link.state
+        return self._link.health.state
 
     @property
     def link_recovering(self) -> bool:
         """The link was lost and no frame has gone out since."""
-        return self._link.recovering
+        return self._link.health.recovering
 
     def warnings(self, now: float) -> Warn:
         w = self._hold.active(now)
@@ -285,7 +285,7 @@ class DriveCore:
             gaps=odo.stats.gaps,
             distance_m=odo.distance_m,
             counters=dataclasses.replace(self.counters),
-            link=self._link.state,
+            link=self._link.health.state,
         )
 
     def persistable(self) -> tuple[Pose, tuple[int, int] | None] | None:
@@ -297,197 +297,26 @@ class DriveCore:
 
     # ------------------------------------------------------------------ input
     def receive(self, frames: FrameArrays | Sequence[Received]) -> None:
-        """Frames received, in order.  Runs of feedback go through the ingest (its batch
-        path from :data:`~candrive.core.ingest.BATCH_MIN` frames), and arrays of
-        :data:`VECTOR_MIN` or more frames are classified and decoded as arrays; the
-        result is the same as frame by frame (``tests/test_core.py``)."""
-        if isinstance(frames, FrameArrays):
-            if len(frames) >= VECTOR_MIN:
-                self._receive_arrays(frames)
-                return
-            frames = [
-                (frames.frame(i), int(frames.t_us[i]), float(frames.rx_s[i]))
-                for i in range(len(frames))
-            ]
-        classify = self.codec.classify
-        t_run: list[int] = []
-        s_run: list[FeedbackSample] = []
-        rx_run: list[float] = []
-        for frame, t_us, rx_s in frames:
-            cls, payload = classify(frame)
-            if cls is FrameClass.FEEDBACK:
-                t_run.append(t_us)
-                s_run.append(payload)
-                rx_run.append(rx_s)
-                continue
-            if s_run:
-                self._run(t_run, s_run, rx_run)
-                t_run, s_run, rx_run = [], [], []
-            self._other(frame, cls, payload, rx_s)
-            if cls is FrameClass.DEVICE:
-                classify = self.codec.classify  # a J1939 node's move readdresses the codec
-        if s_run:
-            self._run(t_run, s_run, rx_run)
+        """Frames received, in order (:class:`~candrive.core.dispatch.FrameDispatch`)."""
+        self._dispatch.receive(frames)
 
-    def _run(self, t_us: list[int], samples: list[FeedbackSample], rx_s: list[float]) -> None:
-        """A run of decoded feedback frames: the drives' statuswords (devices), then the
-        odometry."""
-        if self._devices is not None:
-            self._devices.statuswords([s.message for s in samples], [s.b for s in samples], rx_s)
-        self._heard(rx_s, self._ingest.samples(t_us, samples))
+    def _goal_refused(self) -> None:
+        self.counters.goals_refused += 1
 
-    def _receive_arrays(self, fa: FrameArrays) -> None:
-        codes, fb_rows, rows = self.codec.classify_arrays(
-            fa.ident, fa.eff, fa.rtr, fa.err, fa.fd, fa.n, fa.payload(self.codec.payload_width)
-        )
-        others = np.flatnonzero(codes != _FEEDBACK)
-        for lo, hi, k in interleave(fb_rows, others):
-            if hi > lo:
-                at = fb_rows[lo:hi]
-                run = rows.take(slice(lo, hi))
-                if self._devices is not None:
-                    self._devices.statuswords(
-                        run.message.tolist(), run.b.tolist(), fa.rx_s[at].tolist()
-                    )
-                self._heard(fa.rx_s[at], self._ingest.feedback(fa.t_us[at], run))
-            if k >= 0:
-                j = int(others[k])
-                frame = fa.frame(j)
-                cls, payload = self.codec.classify(frame)  # rare: inputs, errors, rejects
-                self._other(frame, cls, payload, float(fa.rx_s[j]))
+    def _goal_ignored(self) -> None:
+        self.counters.goals_ignored += 1
 
-    def _heard(self, rx_s: Any, fed: Fed) -> None:
-        """A run of feedback was fed: the watch learns which messages were heard, and a
-        glitch among them sets GLITCH."""
-        self._watch.heard(rx_s, fed.accepted, fed.message)
-        if fed.glitches:
-            self._hold.warn(Warn.GLITCH, float(rx_s[fed.glitch_at]))
-
-    def _other(self, frame: CanFrame, cls: FrameClass, payload: Any, rx_s: float) -> None:
-        """A frame that is not accepted feedback: counted; errors and inputs acted on."""
-        self._ingest.count(cls)
-        if cls is FrameClass.ERROR_FRAME:
-            self._error_frame(frame, rx_s)
-        elif cls is FrameClass.OWN_OUTPUT:
-            # we never receive our own frames: another node sends on our IDs (a second
-            # candrive on this bus would drive the same wheels)
-            self._log.at(
-                rx_s,
-                "own_output",
-                logging.WARNING,
-                "another node sends %s (0x%X), one of our messages: is a second candrive "
-                "on this bus?",
-                self.codec.output_name(frame.arbitration_id, frame.is_extended_id),
-                frame.arbitration_id,
-            )
-        elif cls is FrameClass.COMMAND_INPUT:
-            for ev in payload:
-                self._input(ev, rx_s)
-        elif cls is FrameClass.DEVICE:
-            j = self._j1939
-            if frame.is_extended_id and j is not None:
-                j.frame(frame.arbitration_id, bytes(frame.data), rx_s)
-                # at once: a CLEAR_FAULT right behind a DM1 that shows the lamp off
-                self._j1939_facts(j, rx_s)
-            elif self._devices is not None:
-                self._devices.frame(frame.arbitration_id, bytes(frame.data), rx_s)
-
-    def _error_frame(self, frame: CanFrame, now: float) -> None:
-        report = error_report(frame.arbitration_id, bytes(frame.data))
-        if report is ErrorReport.BUS_OFF:
-            self._log.at(now, "bus-off", logging.ERROR, "bus-off reported by the controller")
-            self._link_fact(Fact.BUS_OFF, now)
-        elif report is ErrorReport.ERROR_PASSIVE:
-            self._log.at(now, "passive", logging.WARNING, "CAN controller error-passive")
-            self._hold.warn(Warn.ERROR_PASSIVE, now)
-        elif report is ErrorReport.RECOVERED:
-            self._link_fact(Fact.RECOVERED, now)
-
-    def _input(self, ev: Any, now: float) -> None:
-        ctl = self._ctl
-        if isinstance(ev, GoalInput):
-            dev = self._devices
-            if dev is not None and not dev.ready:
-                self.counters.goals_refused += 1
-                self._log.at(
-                    now,
-                    "goal refused",
-                    logging.WARNING,
-                    "goal (%.3f, %.3f, %.3f) refused: drives not ready (%s)",
-                    ev.x,
-                    ev.y,
-                    ev.theta,
-                    dev.not_ready(),
-                )
-                return
-            if not self.has_feedback:
-                self.counters.goals_refused += 1
-                self._hold.warn(Warn.NO_FEEDBACK_YET, now)
-                self._log.at(
-                    now,
-                    "goal refused",
-                    logging.WARNING,
-                    "goal (%.3f, %.3f, %.3f) refused: no feedback from the drive yet",
-                    ev.x,
-                    ev.y,
-                    ev.theta,
-                )
-                return
-            if not ctl.set_goal(Goal(ev.x, ev.y, ev.theta, ev.raw), now, self.pose):
-                if ctl.state is State.FAULT:
-                    self.counters.goals_refused += 1
-                else:
-                    self.counters.goals_ignored += 1
-        elif isinstance(ev, SetPoseInput) or (
-            isinstance(ev, ControlInput) and ev.command is HostCommand.RESET_POSE
-        ):
-            pose_input(self._odo, ev)
-            ctl.cancel(now, self.pose)
-        elif isinstance(ev, ControlInput):
-            cmd = ev.command
-            if cmd is HostCommand.CANCEL:
-                ctl.cancel(now, self.pose)
-            elif cmd is HostCommand.ESTOP:
-                ctl.fault(Fault.ESTOP, now, self.pose)
-                if self._devices is not None:
-                    self._devices.estop(now)
-            elif cmd is HostCommand.CLEAR_FAULT:
-                if (
-                    self._devices is None
-                    or ctl.state is not State.FAULT
-                    or self._devices.clear(now)
-                ):
-                    ctl.clear_fault(now, self.pose)
-                else:
-                    log.info(
-                        "CLEAR_FAULT: the fault clears once every drive is in operation (%s)",
-                        self._devices.not_ready(),
-                    )
+    def _expecting(self) -> str:
+        """The feedback the core waits for, in words: its IDs and cycle."""
+        ids = ", ".join(f"0x{i:03X}" for i in sorted(self.codec.feedback_ids))
+        return f"{ids} every {self.robot.roles.feedback_cycle_s * 1e3:g} ms"
 
     # ------------------------------------------------------------------ facts
-    def _link_fact(self, fact: Fact, now: float) -> None:
-        """A fact for the link health; the BUS_ERROR fault follows its cause."""
-        change = self._link.on(fact, now)
-        if change is True:
-            self._ctl.fault(Fault.BUS_ERROR, now, self.pose, persistent=True)
-        elif change is False:
-            self._ctl.cause_gone(Fault.BUS_ERROR)
-
     def link(self, now: float, up: bool, why: str = "", *, opening: bool = False) -> None:
         """The bus is open (``up``), or was lost (``why``: in words, for the log), or
         cannot be opened (``opening``).  A BUS_ERROR fault while it is down; its cause is
         gone only once a frame goes out on the reopened bus (:meth:`sent`)."""
-        if up:
-            self._unavailable_said = False
-            self._link_fact(Fact.OPEN, now)
-            return
-        if opening:
-            if not self._unavailable_said:
-                self._unavailable_said = True
-                log.error("bus %s unavailable: %s; retrying", self.bus, why)
-        elif not self._link.recovering:
-            log.error("bus %s lost: %s; re-opening", self.bus, why)
-        self._link_fact(Fact.DOWN, now)
+        self._link.link(now, self.pose, up, why, opening)
 
     def sent(self, now: float, result: SendResult, frame: OutFrame | None = None) -> None:
         """The outcome of one send attempt (of ``frame``, when the shell says which).
@@ -497,14 +326,10 @@ class DriveCore:
         its 250 ms from the moment it went out, and goes again when it could not."""
         if frame is not None and self._j1939 is not None:
             self._j1939.sent(frame, result is SendResult.SENT, now)
-        if result is SendResult.SENT:
-            if self._link.recovering and self._link.state is Link.REOPENED:
-                log.info("bus %s back: sending again", self.bus)
-            self._link_fact(Fact.SENT, now)
-            return
-        self.counters.send_dropped += 1
-        self._hold.warn(Warn.SEND_DROPPED, now)
-        self._link_fact(_SEND_FACT[result], now)
+        if result is not SendResult.SENT:
+            self.counters.send_dropped += 1
+            self._hold.warn(Warn.SEND_DROPPED, now)
+        self._link.sent(now, self.pose, _SEND_FACT[result])
 
     # ------------------------------------------------------------------ stop
     def stop(self, now: float) -> None:
@@ -535,11 +360,11 @@ class DriveCore:
         dt = self.period_s if self._last_tick is None else max(0.0, now - self._last_tick)
         dt = min(dt, 2 * self.period_s)  # after a hiccup, ramps continue, never jump
         self._last_tick = now
-        self._watch_feedback(now)
+        self._feedback_facts.tick(now, self.pose)
         dev = self._devices
         device_frames = [] if dev is None else dev.tick(now)
         if dev is not None:
-            self._device_facts(dev, now)
+            self._drive_faults.devices(dev, now, self.pose)
         j = self._j1939
         node_frames = [] if j is None else j.tick(now)
         if j is not None:
@@ -568,93 +393,12 @@ class DriveCore:
         return out
 
     def _j1939_facts(self, j: J1939Node, now: float) -> None:
-        """What the J1939 node did since the last tick: its events logged, the amber
-        lamp's warning held, DRIVE_FAULT (a red stop lamp) and ADDRESS_LOST latched
-        (persistent while their cause is present), and the codec moved with the
-        address."""
-        for e in j.drain():
-            self._device_log.at(e.t, e.wheel, e.level, "%s", e.text)
-        if j.warning:
-            self._hold.warn(Warn.DRIVE_WARNING, now)
-        causes = j.causes()
-        new, gone = causes & ~self._j1939_causes, self._j1939_causes & ~causes
-        self._j1939_causes = causes
-        for bit in (Fault.DRIVE_FAULT, Fault.ADDRESS_LOST):
-            if new & bit:
-                self._ctl.fault(bit, now, self.pose, persistent=True)
-            elif gone & bit and not self._device_causes & bit:
-                self._ctl.cause_gone(bit)
+        """What the J1939 node did (:class:`~candrive.core.facts.DriveFaults`), and the
+        codec moved with its address."""
+        self._drive_faults.j1939(j, now, self.pose)
         a = j.address
         if a is not None and a != self.codec.j1939_address:
             self.codec = self.codec.readdressed(a)
-
-    def _device_facts(self, dev: DeviceSupervisor, now: float) -> None:
-        """What the drives did since the last tick: their events logged, their warnings
-        held, their faults latched (persistent while the drive is in fault or lost), and
-        a pending CLEAR_FAULT completed once every drive is in operation."""
-        for e in dev.drain():
-            self._device_log.at(e.t, e.wheel, e.level, "%s", e.text)
-            if e.event == "emcy" and e.code:
-                self._hold.warn(Warn.DRIVE_WARNING, now)
-        if dev.warning:
-            self._hold.warn(Warn.DRIVE_WARNING, now)
-        causes = dev.causes()
-        new, gone = causes & ~self._device_causes, self._device_causes & ~causes
-        self._device_causes = causes
-        ctl = self._ctl
-        for bit in (Fault.DRIVE_FAULT, Fault.DRIVE_LOST):
-            if new & bit:
-                ctl.fault(bit, now, self.pose, persistent=True)
-            elif gone & bit and not self._j1939_causes & bit:
-                ctl.cause_gone(bit)
-        if dev.clear_pending:
-            if new:
-                dev.clear_pending = False
-                log.warning("CLEAR_FAULT not completed: %s", dev.not_ready())
-            elif dev.ready:
-                dev.clear_pending = False
-                if ctl.clear_fault(now, self.pose):
-                    log.info("CLEAR_FAULT completed: every drive is in operation")
-
-    def _watch_feedback(self, now: float) -> None:
-        """The feedback watch's changes: the first feedback's warnings, and staleness
-        (the STALE_FEEDBACK fault latched; its cause gone when feedback resumes)."""
-        for change, name, age in self._watch.tick(now):
-            if change is Change.STALE:
-                self._log.at(
-                    now, "stale", logging.ERROR, "feedback stale: no %s for %.3f s", name, age
-                )
-                self._ctl.fault(Fault.STALE_FEEDBACK, now, self.pose, persistent=True)
-            elif change is Change.RESUMED:
-                self._log.at(
-                    now,
-                    "resumed",
-                    logging.WARNING,
-                    "feedback resumed (the STALE_FEEDBACK fault stays until CLEAR_FAULT)",
-                )
-                self._ctl.cause_gone(Fault.STALE_FEEDBACK)
-            elif change is Change.NONE_YET:
-                ids = ", ".join(f"0x{i:03X}" for i in sorted(self.codec.feedback_ids))
-                log.warning(
-                    "no feedback from the drive %.0f s after start (expecting %s every %g ms): "
-                    "goals are refused and zero is commanded until it arrives",
-                    NO_FEEDBACK_WARN_S,
-                    ids,
-                    self.robot.roles.feedback_cycle_s * 1e3,
-                )
-            elif change is Change.ARRIVED:
-                log.warning("feedback from the drive arrived, %.1f s after start", age)
-        if not self._counts_checked and self.has_feedback:
-            self._counts_checked = True
-            now_counts = self._odo.last_raw()
-            saved = self.saved_counts
-            if saved is not None and now_counts is not None and now_counts != saved:
-                log.warning(
-                    "the counters read %s, the saved pose was at %s: the drive may have "
-                    "been power-cycled or moved while candrive was down",
-                    now_counts,
-                    saved,
-                )
 
     def _command_frames(self, raws: Raws, motion: bool = False) -> list[OutFrame]:
         """The command's frames: the codec's with the alive counter going with them
@@ -696,7 +440,7 @@ class DriveCore:
         self._stopping = True
         if self._devices is not None:
             frames = self._devices.stop_step(now)
-            self._device_facts(self._devices, now)  # the drives' last lines, logged
+            self._drive_faults.devices(self._devices, now, self.pose)  # their last lines
             return None if frames is None else self._j1939_gate(frames)
         if self._stop_steps >= STOP_ZEROS:
             return None

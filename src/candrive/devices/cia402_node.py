@@ -227,6 +227,18 @@ _HEALTH = {
 }
 # the phases in which the drive has been started and its heartbeat is watched
 _SUPERVISED = frozenset({_P.ENABLING, _P.OPERATING, _P.FAULT, _P.QUICK_STOPPED})
+# RPDO1's controlword in the phases with one fixed (None: no RPDO1, not started); a
+# drive that is lost may still be enabled and listening: Quick stop
+_PHASE_CONTROLWORD: Mapping[Phase, int | None] = MappingProxyType(
+    {
+        _P.WAITING: None,
+        _P.CONFIGURING: None,
+        _P.STOPPED: None,
+        _P.LOST: ds.CW_QUICK_STOP,
+        _P.OPERATING: ds.CW_ENABLE_OPERATION,
+        _P.QUICK_STOPPED: ds.CW_QUICK_STOP,
+    }
+)
 # the stop sequence, one controlword per tick (docs/cia402.md, "Stopping"): a drive in
 # operation gets target 0 for 3 ticks, then Disable operation and Shutdown
 STOP_SEQUENCE = (
@@ -239,6 +251,11 @@ STOP_SEQUENCE = (
 # ... and one that was not operating is never enabled by it: a quick-stopped drive stays
 # in Quick stop active (holding, or disabling itself by its 0x605A), a faulted one stays
 # disabled, one half-way through its enable walk is shut down
+_CLEAR_DOES = {
+    Phase.FAULT: "fault reset and enable",
+    Phase.QUICK_STOPPED: "enable from Quick stop",
+    Phase.LOST: "bring-up again",
+}  # what CLEAR_FAULT does in the phases it moves
 STOP_OTHERWISE: Mapping[Phase, int] = MappingProxyType(
     {
         Phase.QUICK_STOPPED: ds.CW_QUICK_STOP,
@@ -266,6 +283,142 @@ class _Check:
 _Step = _Nmt | co.SdoRequest | _Check
 
 
+def _plan(s: NodeSettings) -> tuple[_Step, ...]:
+    """The configuring phase's steps, in order: NMT enter pre-operational, the bring-up's
+    SDO writes, 0x6061 read back, with ``drive.pdo: keep`` the PDOs read and checked,
+    NMT start."""
+    layouts = s.layouts()
+    writes = ds.bringup_writes(
+        heartbeat_ms=round(s.heartbeat_s * 1000),
+        master_node=s.master_node,
+        master_timeout_ms=round(s.master_timeout_s * 1000),
+        on_master_loss=s.on_master_loss,
+        mode=s.mode,
+        layouts=layouts if s.configure_pdos else None,
+    )
+    steps: list[_Step] = [_Nmt(co.NmtCommand.ENTER_PRE_OPERATIONAL), *writes]
+    steps.append(
+        _Check(
+            co.SdoRequest(0x6061, 0, "modes of operation display"),
+            s.mode.code,
+            0xFF,
+            f"the drive is not in {s.mode.name} mode ({s.mode.code}) after 0x6060 was "
+            "written: does it support the mode?",
+        )
+    )
+    if not s.configure_pdos:
+        for req, want in ds.keep_reads(layouts):
+            cob_id = req.sub == 1 and req.index in (0x1400, 0x1800, 0x1801)
+            # a COB-ID's bit 30 (no RTR) is the drive's business; bit 31 must be clear
+            steps.append(
+                _Check(
+                    req,
+                    want,
+                    0xBFFFFFFF if cob_id else 0xFFFFFFFF,
+                    "drive.pdo is keep, and the drive's PDO differs from what candrive "
+                    'decodes (docs/cia402.md, "PDOs"): map it so, or use pdo: configure',
+                )
+            )
+    steps.append(_Nmt(co.NmtCommand.START))
+    return tuple(steps)
+
+
+def _walk_step(state: ds.DriveState | None, reset_ticks: int, bits: int) -> tuple[int, int]:
+    """One tick of the walk to Operation enabled from ``state`` (the last statusword's):
+    the controlword (the mode's ``bits`` with Enable operation) and the fault reset's
+    tick count.  The reset acts on bit 7's rising edge: low for a few ticks, then high;
+    an automatic state (not ready, fault reaction) is waited out with Disable voltage."""
+    if state is ds.DriveState.FAULT:
+        reset_ticks += 1
+        high = reset_ticks > _RESET_HOLD_TICKS
+        if reset_ticks >= 2 * _RESET_HOLD_TICKS:
+            reset_ticks = 0
+        return (ds.CW_FAULT_RESET if high else ds.CW_DISABLE_VOLTAGE), reset_ticks
+    if state is None:
+        return ds.CW_DISABLE_VOLTAGE, 0
+    nxt = ds.TOWARD_ENABLED.get(state)
+    cw = ds.TRANSITIONS.get((state, nxt)) if nxt is not None else None
+    if state is ds.DriveState.OPERATION_ENABLED:
+        cw = ds.CW_ENABLE_OPERATION
+    if cw is None:
+        return ds.CW_DISABLE_VOLTAGE, 0
+    return cw | (bits if cw == ds.CW_ENABLE_OPERATION else 0), 0
+
+
+def _fault_reason(watch: NodeWatch, state: ds.DriveState | None) -> tuple[str, int]:
+    """Why an operating (or quick-stopped) drive is taken as faulted, and the code logged
+    (its last EMCY's, else the statusword)."""
+    sw = watch.statusword or 0
+    e = watch.last_emcy
+    if state in _FAULTY:
+        why = f"in {state.value if state else '?'} (statusword 0x{sw:04X})"
+        why += f"; {e.text()}" if e is not None else "; no EMCY: reading its error code (0x603F)"
+    else:
+        name = state.value if state is not None else "no state"
+        why = f"fell from Operation enabled to {name} (statusword 0x{sw:04X})"
+        if state is ds.DriveState.SWITCH_ON_DISABLED:
+            why += ": its enable or safe-torque-off input, or a command from another master"
+    return why, (e.code if e is not None else sw)
+
+
+class _Configuring:
+    """The configuring phase's steps (:func:`_plan`), one at a time: each SDO request
+    answered (or timed out, by the node's client) before the next is sent."""
+
+    def __init__(self, s: NodeSettings, sdo: co.SdoClient) -> None:
+        self.s = s
+        self.sdo = sdo
+        self.steps = _plan(s)
+        self.step = 0
+
+    @property
+    def writes(self) -> tuple[co.SdoRequest, ...]:
+        """Every SDO request of the steps, in order."""
+        return tuple(
+            st if isinstance(st, co.SdoRequest) else st.request
+            for st in self.steps
+            if not isinstance(st, _Nmt)
+        )
+
+    @property
+    def done(self) -> bool:
+        return self.step >= len(self.steps)
+
+    def restart(self) -> None:
+        self.step = 0
+        self.sdo.cancel()
+
+    def advance(self, t: float) -> tuple[list[Frame], bool]:
+        """The frames of the steps up to the next SDO request (sent now, at ``t``); True
+        once NMT start has gone out: configured."""
+        out: list[Frame] = []
+        while not self.done:
+            st = self.steps[self.step]
+            if isinstance(st, _Nmt):
+                out.append(co.nmt_frame(st.command, self.s.node))
+                self.step += 1
+                if st.command is co.NmtCommand.START:
+                    return out, True
+                continue
+            req = st.request if isinstance(st, _Check) else st
+            out.append((co.cob("sdo_rx", self.s.node), self.sdo.start(req, t)))
+            break
+        return out, False
+
+    def answered(self, outcome: co.SdoOutcome) -> str | None:
+        """The answer to the current step's request: None when it holds (the step is
+        done), else why the bring-up fails (an abort, no answer, a value read that is
+        not the one expected)."""
+        if not outcome.ok:
+            return outcome.text(self.s.sdo_timeout_s)
+        st = self.steps[self.step]
+        v = outcome.value
+        if isinstance(st, _Check) and v is not None and (v & st.mask) != (st.expect & st.mask):
+            return f"{st.request.label()} reads 0x{v:X}, expected 0x{st.expect:X}: {st.why}"
+        self.step += 1
+        return None
+
+
 class Cia402Node:
     """See the module docstring.  The drive core calls :meth:`frame` with each of the
     drive's frames, :meth:`status` with each TPDO1 statusword, :meth:`tick` every
@@ -286,8 +439,7 @@ class Cia402Node:
         self.phase = Phase.WAITING
         self.events: list[DeviceEvent] = []
         self.sdo = co.SdoClient(s.node, s.sdo_timeout_s)
-        self._steps: tuple[_Step, ...] = self._plan()
-        self._step = 0
+        self._cfg = _Configuring(s, self.sdo)
         self._started_t = 0.0  # the bring-up's first request
         self._retry_at = 0.0  # WAITING: when to try again
         self._tries = 0
@@ -301,52 +453,10 @@ class Cia402Node:
         self._seen_operational = False  # a heartbeat said operational since NMT start
         self._fault_code_read = False
 
-    # ------------------------------------------------------------------ plan
-    def _plan(self) -> tuple[_Step, ...]:
-        s = self.s
-        layouts = s.layouts()
-        writes = ds.bringup_writes(
-            heartbeat_ms=round(s.heartbeat_s * 1000),
-            master_node=s.master_node,
-            master_timeout_ms=round(s.master_timeout_s * 1000),
-            on_master_loss=s.on_master_loss,
-            mode=s.mode,
-            layouts=layouts if s.configure_pdos else None,
-        )
-        steps: list[_Step] = [_Nmt(co.NmtCommand.ENTER_PRE_OPERATIONAL), *writes]
-        steps.append(
-            _Check(
-                co.SdoRequest(0x6061, 0, "modes of operation display"),
-                s.mode.code,
-                0xFF,
-                f"the drive is not in {s.mode.name} mode ({s.mode.code}) after 0x6060 was "
-                "written: does it support the mode?",
-            )
-        )
-        if not s.configure_pdos:
-            for req, want in ds.keep_reads(layouts):
-                cob_id = req.sub == 1 and req.index in (0x1400, 0x1800, 0x1801)
-                # a COB-ID's bit 30 (no RTR) is the drive's business; bit 31 must be clear
-                steps.append(
-                    _Check(
-                        req,
-                        want,
-                        0xBFFFFFFF if cob_id else 0xFFFFFFFF,
-                        "drive.pdo is keep, and the drive's PDO differs from what candrive "
-                        'decodes (docs/cia402.md, "PDOs"): map it so, or use pdo: configure',
-                    )
-                )
-        steps.append(_Nmt(co.NmtCommand.START))
-        return tuple(steps)
-
     @property
     def writes(self) -> tuple[co.SdoRequest, ...]:
         """Every SDO request of the bring-up, in order (``candrive check``)."""
-        return tuple(
-            st if isinstance(st, co.SdoRequest) else st.request
-            for st in self._steps
-            if not isinstance(st, _Nmt)
-        )
+        return self._cfg.writes
 
     # ------------------------------------------------------------------ state
     @property
@@ -362,30 +472,23 @@ class Cia402Node:
     def controlword(self) -> int | None:
         """RPDO1's controlword now; None: send this drive no RPDO1 (it is not started)."""
         p = self.phase
-        if p in (Phase.WAITING, Phase.CONFIGURING, Phase.STOPPED):
-            return None
-        if p is Phase.LOST:
-            # a drive that is not heard may still be enabled and listening: Quick stop
-            return ds.CW_QUICK_STOP
-        if p is Phase.OPERATING:
-            return ds.CW_ENABLE_OPERATION | self.s.mode.controlword_bits
         if p is Phase.ENABLING:
             return self._walk_cw
-        if p is Phase.QUICK_STOPPED:
-            return ds.CW_QUICK_STOP
         if p is Phase.STOPPING:
             other = STOP_OTHERWISE.get(self._stop_from)
             if other is not None:
                 return other
             cw = STOP_SEQUENCE[min(self._stop_tick, len(STOP_SEQUENCE) - 1)]
             return cw | (self.s.mode.controlword_bits if cw == ds.CW_ENABLE_OPERATION else 0)
-        # FAULT: a drive in Fault gets Disable voltage (bit 7 low, ready for a reset's
-        # rising edge); one that fell to another state (Quick stop active by its own
-        # input or reaction, or a statusword with no state) Quick stop, so a ramp it is
-        # in is not cut short (Disable voltage there would let its wheel coast)
-        if self.watch.state in _FAULTY:
-            return ds.CW_DISABLE_VOLTAGE
-        return ds.CW_QUICK_STOP
+        if p is Phase.FAULT:
+            # a drive in Fault gets Disable voltage (bit 7 low, ready for a reset's rising
+            # edge); one that fell to another state (Quick stop active by its own input or
+            # reaction, or a statusword with no state) Quick stop, so a ramp it is in is
+            # not cut short (Disable voltage there would let its wheel coast)
+            return ds.CW_DISABLE_VOLTAGE if self.watch.state in _FAULTY else ds.CW_QUICK_STOP
+        fixed = _PHASE_CONTROLWORD[p]
+        bits = self.s.mode.controlword_bits
+        return fixed | bits if fixed == ds.CW_ENABLE_OPERATION else fixed
 
     @property
     def stopped(self) -> bool:
@@ -424,6 +527,9 @@ class Cia402Node:
             DeviceEvent(t, self.s.wheel, event, code, f"{self.s.who}: {text}", level)
         )
 
+    def _bringup(self, t: float, text: str, level: int = logging.INFO) -> None:
+        self._say(t, "bringup", None, text, level)
+
     def _go(self, inp: Input, t: float) -> bool:
         """Take ``inp`` by :data:`PHASES`; False (nothing changes) when the phase has no
         such transition."""
@@ -454,11 +560,10 @@ class Cia402Node:
         return True
 
     def _begin_bringup(self, t: float) -> None:
-        self._step = 0
+        self._cfg.restart()
         self._started_t = t
         self._tries += 1
         self._seen_operational = False
-        self.sdo.cancel()
 
     # ------------------------------------------------------------------ input
     def frame(self, function: str, data: bytes | bytearray, t: float) -> None:
@@ -485,13 +590,7 @@ class Cia402Node:
         for e in evs:
             if e.event == "bootup":
                 if self.phase is Phase.CONFIGURING:  # it restarted: our writes are gone
-                    self._say(
-                        t,
-                        "bringup",
-                        None,
-                        "booted during bring-up: starting again",
-                        logging.WARNING,
-                    )
+                    self._bringup(t, "booted during bring-up: starting again", logging.WARNING)
                     self._begin_bringup(t)
                 elif self.phase in _SUPERVISED:
                     self._lose(
@@ -509,33 +608,15 @@ class Cia402Node:
             self._go(Input.ENABLED, t)
             clear = " after CLEAR_FAULT" if self._after_clear else ""
             self._after_clear = False
-            self._say(
-                t,
-                "bringup",
-                None,
-                f"in Operation enabled{clear} ({t - self._started_t:.2f} s): driving",
-                logging.INFO,
-            )
+            self._bringup(t, f"in Operation enabled{clear} ({t - self._started_t:.2f} s): driving")
         elif (self.phase is Phase.OPERATING and state is not ds.DriveState.OPERATION_ENABLED) or (
             self.phase is Phase.QUICK_STOPPED and state in _FAULTY
         ):
             self._fault(t, state)
 
     def _fault(self, t: float, state: ds.DriveState | None) -> None:
-        sw = self.watch.statusword or 0
-        if state in _FAULTY:
-            e = self.watch.last_emcy
-            why = f"in {state.value if state else '?'} (statusword 0x{sw:04X})"
-            why += (
-                f"; {e.text()}" if e is not None else "; no EMCY: reading its error code (0x603F)"
-            )
-        else:
-            name = state.value if state is not None else "no state"
-            why = f"fell from Operation enabled to {name} (statusword 0x{sw:04X})"
-            if state is ds.DriveState.SWITCH_ON_DISABLED:
-                why += ": its enable or safe-torque-off input, or a command from another master"
+        why, code = _fault_reason(self.watch, state)
         self._go(Input.FAULT, t)
-        code = self.watch.last_emcy.code if self.watch.last_emcy is not None else sw
         self._say(t, "fault", code, why, logging.ERROR)
 
     def _lose(self, t: float, why: str) -> None:
@@ -562,12 +643,7 @@ class Cia402Node:
         self._estop = False
         if self._go(Input.CLEAR, t):
             self._after_clear = True
-            what = {
-                Phase.FAULT: "fault reset and enable",
-                Phase.QUICK_STOPPED: "enable from Quick stop",
-                Phase.LOST: "bring-up again",
-            }[was]
-            self._say(t, "bringup", None, f"CLEAR_FAULT: {what}", logging.INFO)
+            self._bringup(t, f"CLEAR_FAULT: {_CLEAR_DOES[was]}")
 
     def stop(self, t: float) -> None:
         """The stop sequence: zero for 3 ticks, Disable operation, Shutdown."""
@@ -603,27 +679,16 @@ class Cia402Node:
         return out
 
     def _fail(self, t: float, why: str) -> None:
-        after = self._after_clear
         self.sdo.cancel()
-        if after:
+        if self._after_clear:
             self._after_clear = False
             self._go(Input.FAILED_AFTER_CLEAR, t)
-            self._say(
-                t,
-                "bringup",
-                None,
-                f"bring-up after CLEAR_FAULT failed: {why}; lost until CLEAR_FAULT tries again",
-                logging.ERROR,
-            )
+            text = f"bring-up after CLEAR_FAULT failed: {why}; lost until CLEAR_FAULT tries again"
+            self._bringup(t, text, logging.ERROR)
         else:
             self._go(Input.FAILED, t)
-            self._say(
-                t,
-                "bringup",
-                None,
-                f"bring-up failed (try {self._tries}): {why}; trying again in {RETRY_S:g} s",
-                logging.WARNING,
-            )
+            text = f"bring-up failed (try {self._tries}): {why}; trying again in {RETRY_S:g} s"
+            self._bringup(t, text, logging.WARNING)
 
     def _configure(self, t: float) -> None:
         if t - self._started_t > self.s.bringup_timeout_s:
@@ -639,42 +704,23 @@ class Cia402Node:
             if outcome is not None:
                 self._sdo_done(outcome, t)
             return
-        while self.phase is Phase.CONFIGURING and self._step < len(self._steps):
-            st = self._steps[self._step]
-            if isinstance(st, _Nmt):
-                self._out.append(co.nmt_frame(st.command, self.s.node))
-                self._step += 1
-                if st.command is co.NmtCommand.START:
-                    self._go(Input.CONFIGURED, t)
-                    self._say(t, "bringup", None, "configured, NMT start: enabling", logging.INFO)
-                    return
-                continue
-            req = st.request if isinstance(st, _Check) else st
-            self._out.append((co.cob("sdo_rx", self.s.node), self.sdo.start(req, t)))
-            return
+        frames, started = self._cfg.advance(t)
+        self._out += frames
+        if started:
+            self._go(Input.CONFIGURED, t)
+            self._bringup(t, "configured, NMT start: enabling")
 
     def _sdo_done(self, outcome: co.SdoOutcome, t: float) -> None:
         if self.phase is Phase.FAULT:
             self._fault_code(outcome, t)
             return
-        if self.phase is not Phase.CONFIGURING or self._step >= len(self._steps):
+        if self.phase is not Phase.CONFIGURING or self._cfg.done:
             return
-        if not outcome.ok:
-            self._fail(t, outcome.text(self.s.sdo_timeout_s))
+        why = self._cfg.answered(outcome)
+        if why is not None:
+            self._fail(t, why)
             return
-        st = self._steps[self._step]
-        if isinstance(st, _Check) and outcome.value is not None:
-            got = outcome.value & st.mask
-            if got != st.expect & st.mask:
-                self._fail(
-                    t,
-                    f"{st.request.label()} reads 0x{outcome.value:X}, expected "
-                    f"0x{st.expect:X}: {st.why}",
-                )
-                return
-        self._step += 1
-        if self.phase is Phase.CONFIGURING:
-            self._configure(t)
+        self._configure(t)
 
     def _walk(self, t: float) -> None:
         """One tick of the walk to Operation enabled: the controlword for the state the
@@ -690,28 +736,9 @@ class Cia402Node:
                 f"{self.s.bringup_timeout_s:g} s ({last})",
             )
             return
-        state = self.watch.state
-        bits = self.s.mode.controlword_bits
-        if state is ds.DriveState.FAULT:
-            # the reset acts on bit 7's rising edge: low for a few ticks, then high
-            self._reset_ticks += 1
-            high = self._reset_ticks > _RESET_HOLD_TICKS
-            if self._reset_ticks >= 2 * _RESET_HOLD_TICKS:
-                self._reset_ticks = 0
-            self._walk_cw = ds.CW_FAULT_RESET if high else ds.CW_DISABLE_VOLTAGE
-            return
-        self._reset_ticks = 0
-        if state is None:
-            self._walk_cw = ds.CW_DISABLE_VOLTAGE
-            return
-        nxt = ds.TOWARD_ENABLED.get(state)
-        cw = ds.TRANSITIONS.get((state, nxt)) if nxt is not None else None
-        if state is ds.DriveState.OPERATION_ENABLED:
-            cw = ds.CW_ENABLE_OPERATION
-        if cw is None:  # automatic (not ready, fault reaction): wait for the drive
-            self._walk_cw = ds.CW_DISABLE_VOLTAGE
-            return
-        self._walk_cw = cw | (bits if cw == ds.CW_ENABLE_OPERATION else 0)
+        self._walk_cw, self._reset_ticks = _walk_step(
+            self.watch.state, self._reset_ticks, self.s.mode.controlword_bits
+        )
 
     def _read_fault_code(self, t: float) -> None:
         """A fault without an EMCY: its error code is read once (0x603F)."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from candrive.codec.feedback import FeedbackDecoder
 from candrive.codec.layout import RawValue
@@ -29,6 +29,11 @@ from candrive.errors import ConfigError
 from candrive.frames import OutFrame
 from candrive.kinds.parts import Wheel
 from candrive.numerics import clamp_command
+
+if TYPE_CHECKING:
+    from candrive.devices.feedback import WheelFeedback
+    from candrive.devices.odrive import Firmware
+    from candrive.devices.odrive_node import AxisSettings
 
 __all__ = [
     "PROFILES",
@@ -297,8 +302,8 @@ def _wrap(label: str, text: str, column: int = 9) -> list[str]:
 def _odrive_parts(cfg: Config, wheels: tuple[Wheel, ...]) -> DeviceParts:
     """The parts of ``drive.profile: odrive`` for a kind's wheels: one axis per wheel."""
     from candrive.devices import odrive as od
-    from candrive.devices.feedback import WheelFeedback, WheelFeedbackDecoder
-    from candrive.devices.odrive_node import STOP_ZERO_TICKS, AxisSettings, OdriveNode
+    from candrive.devices.feedback import WheelFeedbackDecoder
+    from candrive.devices.odrive_node import OdriveNode
 
     d = cfg.drive
     _one_per_side(cfg, wheels, "ODrive axes", "docs/odrive.md")
@@ -309,44 +314,7 @@ def _odrive_parts(cfg: Config, wheels: tuple[Wheel, ...]) -> DeviceParts:
     unit = d.velocity_unit_mps
     per_turn = unit / cfg.robot.meters_per_count  # counts of one turn
     position = od.POSITION_SIGNAL[fw.feedback]
-    feeds: list[WheelFeedback] = []
-    settings: list[AxisSettings] = []
-    roles: dict[str, Role] = {}
-    for w in sorted(wheels, key=lambda w: w.side):
-        node = d.nodes[w.name]
-        sign = -1 if w.name in d.reversed else 1
-        msg = od.feedback_message(fw, node, w.name, cycle_ms, cfg.can.node)
-        feeds.append(
-            WheelFeedback(
-                w.name, w.side, msg, position, sign, counts_per_unit=None if fw.counts else per_turn
-            )
-        )
-        settings.append(
-            AxisSettings(
-                wheel=w.name,
-                node=node,
-                firmware=fw,
-                sign=sign,
-                velocity_unit_mps=unit,
-                heartbeat_s=d.heartbeat_s,
-                heartbeat_timeout_s=d.heartbeat_timeout_s,
-                bringup_timeout_s=d.bringup_timeout_s,
-            )
-        )
-        if w.counter_role not in roles:
-            sig = msg.signal(position)
-            # a position in turns: physical (turns) = counts / counts-per-turn
-            spec = (
-                RoleSpec(msg.name, position)
-                if fw.counts
-                else RoleSpec(msg.name, position, scale=1 / per_turn, mapped=True)
-            )
-            roles[w.counter_role] = Role(w.counter_role, spec, msg, sig, "rx")
-        if w.command_role not in roles:
-            vel = od.input_vel_message(node, w.name, cfg.can.node)
-            spec = RoleSpec(vel.name, "Input_Vel", scale=sign / unit, mapped=True)
-            roles[w.command_role] = Role(w.command_role, spec, vel, vel.signals[0], "tx")
-    frozen = tuple(settings)
+    feeds, frozen, roles = _odrive_axes(cfg, fw, wheels, cycle_ms)
     nodes = [s.node for s in frozen]
     index = {n: i for i, n in enumerate(nodes)}
     own: dict[int, str] = {int(c): _CANSIMPLE_NAMES[c] for c in od.OWN_COMMANDS}
@@ -390,77 +358,7 @@ def _odrive_parts(cfg: Config, wheels: tuple[Wheel, ...]) -> DeviceParts:
         return OdriveWatch(frozen)
 
     def describe() -> list[str]:
-        feed = fw.axis_messages[fw.feedback]
-        out = _wrap(
-            "drives",
-            f"ODrive CANSimple, firmware {fw.name} ({fw.versions}: {fw.boards}); velocity "
-            "control, input passthrough",
-        )
-        out += _wrap(
-            "",
-            f"position from {feed} every {cycle_ms} ms (<axis>.config.can.{fw.feedback_rate_key} "
-            f"on the ODrive; control.feedback_cycle_s)",
-        )
-        if not fw.counts:
-            turns = od.float32_travel_turns(per_turn)
-            out += _wrap(
-                "",
-                f"{position} is a float32 in turns, converted to counts: float32 resolves one "
-                f"count ({per_turn:g} per turn) up to ±{turns:g} turns from the axis' zero "
-                f"(its position at power-up, or its absolute encoder's zero), {turns * unit:g} m "
-                "of one wheel's travel; beyond, a step is 2 counts, then 4 …",
-            )
-        out += _wrap(
-            "",
-            f"velocity unit {unit:g} m per turn (drive.velocity_unit_mps): {per_turn:g} counts "
-            "per turn at robot.meters_per_count",
-        )
-        if abs(per_turn - round(per_turn)) > 1e-6 * per_turn:
-            out += _wrap(
-                "",
-                f"note: {per_turn:g} counts per turn is not a whole number: an encoder has "
-                "whole counts per turn (<axis>.encoder.config.cpr, or the gear ratio): "
-                "drive.velocity_unit_mps or robot.meters_per_count is off",
-            )
-        out += _wrap(
-            "",
-            f"heartbeats expected every {d.heartbeat_s * 1e3:g} ms (<axis>.config.can."
-            f"{fw.heartbeat_rate_key}); an axis silent {d.heartbeat_timeout_s:g} s is lost",
-        )
-        out += _wrap(
-            "",
-            "candrive has no heartbeat an ODrive watches: an axis stops by itself when "
-            "candrive goes silent only with its watchdog set (<axis>.config.enable_watchdog, "
-            "watchdog_timeout), which every Set_Input_Vel feeds",
-        )
-        for s in frozen:
-            n = s.node
-            rev = ", reversed (counts and commands negated)" if s.wheel in d.reversed else ""
-            out.append("")
-            out.append(f"{s.who}{rev}")
-            heard = [f"{feed} 0x{od.frame_id(n, fw.feedback):03X} (feedback)"] + [
-                f"{name} 0x{od.frame_id(n, c):03X}"
-                for c, name in sorted(fw.axis_messages.items())
-                if c != fw.feedback
-            ]
-            out += _wrap("  from", ", ".join(heard), 12)
-            out += _wrap(
-                "  bring-up",
-                f"{own[od.Cmd.CLEAR_ERRORS]} 0x{od.frame_id(n, od.Cmd.CLEAR_ERRORS):03X}, "
-                f"{own[od.Cmd.SET_CONTROLLER_MODE]} "
-                f"0x{od.frame_id(n, od.Cmd.SET_CONTROLLER_MODE):03X} (velocity control, "
-                f"passthrough), {own[od.Cmd.SET_AXIS_STATE]} "
-                f"0x{od.frame_id(n, od.Cmd.SET_AXIS_STATE):03X} (closed-loop control)",
-                12,
-            )
-            out += _wrap(
-                "  running",
-                f"{own[od.Cmd.SET_INPUT_VEL]} 0x{od.frame_id(n, od.Cmd.SET_INPUT_VEL):03X} "
-                f"every tick; stop: velocity 0 for {STOP_ZERO_TICKS} ticks, then "
-                f"{own[od.Cmd.SET_AXIS_STATE]} idle",
-                12,
-            )
-        return out
+        return _odrive_describe(cfg, fw, frozen, position, cycle_ms)
 
     return DeviceParts(
         profile=d.profile,
@@ -484,6 +382,143 @@ def _odrive_parts(cfg: Config, wheels: tuple[Wheel, ...]) -> DeviceParts:
             '(docs/odrive.md, "Node IDs")'
         ),
     )
+
+
+def _odrive_axes(
+    cfg: Config, fw: Firmware, wheels: tuple[Wheel, ...], cycle_ms: int
+) -> tuple[list[WheelFeedback], tuple[AxisSettings, ...], dict[str, Role]]:
+    """Each wheel's ODrive axis: its feedback, its settings and its two roles (the
+    position it reports, the velocity candrive sets), left to right."""
+    from candrive.devices import odrive as od
+    from candrive.devices.feedback import WheelFeedback
+    from candrive.devices.odrive_node import AxisSettings
+
+    d = cfg.drive
+    unit = d.velocity_unit_mps
+    per_turn = unit / cfg.robot.meters_per_count  # counts of one turn
+    position = od.POSITION_SIGNAL[fw.feedback]
+    feeds: list[WheelFeedback] = []
+    settings: list[AxisSettings] = []
+    roles: dict[str, Role] = {}
+    for w in sorted(wheels, key=lambda w: w.side):
+        node = d.nodes[w.name]
+        sign = -1 if w.name in d.reversed else 1
+        msg = od.feedback_message(fw, node, w.name, cycle_ms, cfg.can.node)
+        feeds.append(
+            WheelFeedback(
+                w.name, w.side, msg, position, sign, counts_per_unit=None if fw.counts else per_turn
+            )
+        )
+        settings.append(
+            AxisSettings(
+                wheel=w.name,
+                node=node,
+                firmware=fw,
+                sign=sign,
+                velocity_unit_mps=unit,
+                heartbeat_s=d.heartbeat_s,
+                heartbeat_timeout_s=d.heartbeat_timeout_s,
+                bringup_timeout_s=d.bringup_timeout_s,
+            )
+        )
+        if w.counter_role not in roles:
+            sig = msg.signal(position)
+            # a position in turns: physical (turns) = counts / counts-per-turn
+            spec = (
+                RoleSpec(msg.name, position)
+                if fw.counts
+                else RoleSpec(msg.name, position, scale=1 / per_turn, mapped=True)
+            )
+            roles[w.counter_role] = Role(w.counter_role, spec, msg, sig, "rx")
+        if w.command_role not in roles:
+            vel = od.input_vel_message(node, w.name, cfg.can.node)
+            spec = RoleSpec(vel.name, "Input_Vel", scale=sign / unit, mapped=True)
+            roles[w.command_role] = Role(w.command_role, spec, vel, vel.signals[0], "tx")
+    return feeds, tuple(settings), roles
+
+
+def _odrive_describe(
+    cfg: Config, fw: Firmware, frozen: tuple[AxisSettings, ...], position: str, cycle_ms: int
+) -> list[str]:
+    """``check``'s lines for ODrive axes of firmware ``fw`` (docs/odrive.md)."""
+    from candrive.devices import odrive as od
+    from candrive.devices.odrive_node import STOP_ZERO_TICKS
+
+    d = cfg.drive
+    unit = d.velocity_unit_mps
+    per_turn = unit / cfg.robot.meters_per_count
+    own: dict[int, str] = {int(c): _CANSIMPLE_NAMES[c] for c in od.OWN_COMMANDS}
+    feed = fw.axis_messages[fw.feedback]
+    out = _wrap(
+        "drives",
+        f"ODrive CANSimple, firmware {fw.name} ({fw.versions}: {fw.boards}); velocity "
+        "control, input passthrough",
+    )
+    out += _wrap(
+        "",
+        f"position from {feed} every {cycle_ms} ms (<axis>.config.can.{fw.feedback_rate_key} "
+        f"on the ODrive; control.feedback_cycle_s)",
+    )
+    if not fw.counts:
+        turns = od.float32_travel_turns(per_turn)
+        out += _wrap(
+            "",
+            f"{position} is a float32 in turns, converted to counts: float32 resolves one "
+            f"count ({per_turn:g} per turn) up to ±{turns:g} turns from the axis' zero "
+            f"(its position at power-up, or its absolute encoder's zero), {turns * unit:g} m "
+            "of one wheel's travel; beyond, a step is 2 counts, then 4 …",
+        )
+    out += _wrap(
+        "",
+        f"velocity unit {unit:g} m per turn (drive.velocity_unit_mps): {per_turn:g} counts "
+        "per turn at robot.meters_per_count",
+    )
+    if abs(per_turn - round(per_turn)) > 1e-6 * per_turn:
+        out += _wrap(
+            "",
+            f"note: {per_turn:g} counts per turn is not a whole number: an encoder has "
+            "whole counts per turn (<axis>.encoder.config.cpr, or the gear ratio): "
+            "drive.velocity_unit_mps or robot.meters_per_count is off",
+        )
+    out += _wrap(
+        "",
+        f"heartbeats expected every {d.heartbeat_s * 1e3:g} ms (<axis>.config.can."
+        f"{fw.heartbeat_rate_key}); an axis silent {d.heartbeat_timeout_s:g} s is lost",
+    )
+    out += _wrap(
+        "",
+        "candrive has no heartbeat an ODrive watches: an axis stops by itself when "
+        "candrive goes silent only with its watchdog set (<axis>.config.enable_watchdog, "
+        "watchdog_timeout), which every Set_Input_Vel feeds",
+    )
+    for s in frozen:
+        n = s.node
+        rev = ", reversed (counts and commands negated)" if s.wheel in d.reversed else ""
+        out.append("")
+        out.append(f"{s.who}{rev}")
+        heard = [f"{feed} 0x{od.frame_id(n, fw.feedback):03X} (feedback)"] + [
+            f"{name} 0x{od.frame_id(n, c):03X}"
+            for c, name in sorted(fw.axis_messages.items())
+            if c != fw.feedback
+        ]
+        out += _wrap("  from", ", ".join(heard), 12)
+        out += _wrap(
+            "  bring-up",
+            f"{own[od.Cmd.CLEAR_ERRORS]} 0x{od.frame_id(n, od.Cmd.CLEAR_ERRORS):03X}, "
+            f"{own[od.Cmd.SET_CONTROLLER_MODE]} "
+            f"0x{od.frame_id(n, od.Cmd.SET_CONTROLLER_MODE):03X} (velocity control, "
+            f"passthrough), {own[od.Cmd.SET_AXIS_STATE]} "
+            f"0x{od.frame_id(n, od.Cmd.SET_AXIS_STATE):03X} (closed-loop control)",
+            12,
+        )
+        out += _wrap(
+            "  running",
+            f"{own[od.Cmd.SET_INPUT_VEL]} 0x{od.frame_id(n, od.Cmd.SET_INPUT_VEL):03X} "
+            f"every tick; stop: velocity 0 for {STOP_ZERO_TICKS} ticks, then "
+            f"{own[od.Cmd.SET_AXIS_STATE]} idle",
+            12,
+        )
+    return out
 
 
 # the CANSimple names of the commands candrive sends

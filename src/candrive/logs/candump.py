@@ -473,62 +473,20 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
             elif o3:
                 rt = rows[:, o3 + 1]
                 good &= (rt == ord("R")) | (rt == ord("T")) | (rt == ord("r")) | (rt == ord("t"))
-            idlen = oh - o2 - 1
-            ids, ok3 = _hex_cols(rows[:, o2 + 1 : oh])
-            good &= ok3 & ((idlen == 8) | ((idlen == 3) & (ids <= 0x7FF)))
-            good &= idlen in (3, 8)
+            ids, ok_id, idlen = _ids(rows, o2, oh)
+            good &= ok_id
             p = oh + 1
             g_fd = g_remote = None
-            g_dlc = np.zeros(lines.shape[0], np.int64)
-            g_data = np.zeros((lines.shape[0], 8), np.uint8)
             if oh2:
-                # CAN FD: "##<flags><hex>", up to 64 bytes, of an FD length
-                dl = fe - p - 2
-                if oh2 != p or dl < 0 or dl % 2 or dl > 128 or _FD_LEN[dl // 2] != dl // 2:
-                    good[:] = False  # (13 bytes: no FD frame has them, the reference says)
-                else:
-                    _, okf = _hex_cols(rows[:, p + 1 : fe])
-                    good &= okf
-                    g_dlc[:] = _FD_LEN[dl // 2]
-                    if data.shape[1] < 64:
-                        data = np.pad(data, ((0, 0), (0, 64 - data.shape[1])))
-                    g_data = np.zeros((lines.shape[0], 64), np.uint8)
-                    if dl:
-                        hexv = np.maximum(_HEXVAL[rows[:, p + 2 : fe]].astype(np.int64), 0)
-                        pairs = hexv.reshape(lines.shape[0], dl // 2, 2)
-                        g_data[:, : dl // 2] = (pairs[:, :, 0] << 4) | pairs[:, :, 1]
+                ok_p, g_dlc, g_data = _fd_payload(rows, p, fe, oh2)
+                if g_data.shape[1] > data.shape[1]:
+                    data = np.pad(data, ((0, 0), (0, g_data.shape[1] - data.shape[1])))
                 g_fd = True
             else:
-                dl = fe - p
-                first = rows[:, p] if dl > 0 else np.zeros(lines.shape[0], np.uint8)
-                is_r = (
-                    (first == ord("R")) | (first == ord("r"))
-                    if dl > 0
-                    else np.zeros(lines.shape[0], bool)
-                )
-                good &= ~is_r | (dl <= 2)  # remote: "R" or "R<dlc>" only
-                if dl == 1:
-                    good &= is_r
-                elif dl == 2:
-                    rd = _DIGIT[rows[:, p + 1]].astype(np.int64)
-                    good &= ~is_r | ((rd >= 0) & (rd <= 8))
-                    g_dlc = np.where(is_r, rd, 1)
-                if dl % 2 == 0 and dl <= 16:
-                    if dl:
-                        hexv = _HEXVAL[rows[:, p:fe]].astype(np.int64)
-                        okd = (hexv >= 0).all(axis=1)
-                        good &= is_r | okd
-                        pairs = hexv.reshape(lines.shape[0], dl // 2, 2)
-                        vals = ((pairs[:, :, 0] << 4) | pairs[:, :, 1]) & 0xFF
-                        g_data[:, : dl // 2] = np.where(is_r[:, None], 0, vals)
-                    g_dlc = np.where(is_r, g_dlc if dl == 2 else 0, dl // 2)
-                elif dl > 1:
-                    good[:] = False
-                g_remote = is_r
+                ok_p, g_dlc, g_data, g_remote = _classic_payload(rows, p, fe)
+            good &= ok_p
             if channel is not None:
                 channel_ok[lines] = _channel_ok(rows[:, o1 + 1 : o2], channel)
-            if idlen == 8:  # as the line parser: bits 30-31 are no part of an ID
-                good &= ~((ids > CAN_EFF_MASK) & ((ids & CAN_ERR_FLAG) == 0))
             if idlen == 8 and (g_fd or g_remote is not None):
                 # an error frame carries classic data only: FD or remote is malformed
                 err = (ids & CAN_ERR_FLAG) != 0
@@ -560,6 +518,68 @@ def _parse_general(a: U8, starts: I64, ends: I64, channel: str | None) -> Parsed
         starts=starts,
         ends=ends,
     )
+
+
+def _ids(rows: U8, o2: int, oh: int) -> tuple[I64, BoolA, int]:
+    """The ID between columns ``o2`` and ``oh`` of one shape's lines: 3 hex digits (up
+    to 0x7FF) or 8 (bits 30-31 no part of an ID, as the line parser: only with the error
+    flag).  Per line: the ID, well formed; and the digits' count."""
+    idlen = oh - o2 - 1
+    ids, ok = _hex_cols(rows[:, o2 + 1 : oh])
+    ok = ok & ((idlen == 8) | ((idlen == 3) & (ids <= 0x7FF))) & (idlen in (3, 8))
+    if idlen == 8:
+        ok &= ~((ids > CAN_EFF_MASK) & ((ids & CAN_ERR_FLAG) == 0))
+    return ids, ok, idlen
+
+
+def _fd_payload(rows: U8, p: int, fe: int, oh2: int) -> tuple[BoolA, I64, U8]:
+    """CAN FD's ``##<flags><hex>`` in columns ``p`` to ``fe`` of one shape's lines: up to
+    64 bytes, of an FD length (13 bytes: no FD frame has them, the reference says).
+    Per line: well formed, the length, the data (64 columns; 8 for a shape that is no
+    FD frame's)."""
+    m = rows.shape[0]
+    dl = fe - p - 2
+    if oh2 != p or dl < 0 or dl % 2 or dl > 128 or _FD_LEN[dl // 2] != dl // 2:
+        return np.zeros(m, bool), np.zeros(m, np.int64), np.zeros((m, 8), np.uint8)
+    _, ok = _hex_cols(rows[:, p + 1 : fe])
+    g_dlc = np.full(m, _FD_LEN[dl // 2], np.int64)
+    g_data = np.zeros((m, 64), np.uint8)
+    if dl:
+        hexv = np.maximum(_HEXVAL[rows[:, p + 2 : fe]].astype(np.int64), 0)
+        pairs = hexv.reshape(m, dl // 2, 2)
+        g_data[:, : dl // 2] = (pairs[:, :, 0] << 4) | pairs[:, :, 1]
+    return ok, g_dlc, g_data
+
+
+def _classic_payload(rows: U8, p: int, fe: int) -> tuple[BoolA, I64, U8, BoolA]:
+    """A classic frame's ``#<hex>`` or ``#R[<dlc>]`` in columns ``p`` to ``fe`` of one
+    shape's lines.  Per line: well formed, the DLC, the data (8 columns), remote."""
+    m = rows.shape[0]
+    ok = np.ones(m, bool)
+    g_dlc = np.zeros(m, np.int64)
+    g_data = np.zeros((m, 8), np.uint8)
+    dl = fe - p
+    first = rows[:, p] if dl > 0 else np.zeros(m, np.uint8)
+    is_r = (first == ord("R")) | (first == ord("r")) if dl > 0 else np.zeros(m, bool)
+    ok &= ~is_r | (dl <= 2)  # remote: "R" or "R<dlc>" only
+    if dl == 1:
+        ok &= is_r
+    elif dl == 2:
+        rd = _DIGIT[rows[:, p + 1]].astype(np.int64)
+        ok &= ~is_r | ((rd >= 0) & (rd <= 8))
+        g_dlc = np.where(is_r, rd, 1)
+    if dl % 2 == 0 and dl <= 16:
+        if dl:
+            hexv = _HEXVAL[rows[:, p:fe]].astype(np.int64)
+            okd = (hexv >= 0).all(axis=1)
+            ok &= is_r | okd
+            pairs = hexv.reshape(m, dl // 2, 2)
+            vals = ((pairs[:, :, 0] << 4) | pairs[:, :, 1]) & 0xFF
+            g_data[:, : dl // 2] = np.where(is_r[:, None], 0, vals)
+        g_dlc = np.where(is_r, g_dlc if dl == 2 else 0, dl // 2)
+    elif dl > 1:
+        ok[:] = False
+    return ok, g_dlc, g_data, is_r
 
 
 @dataclass(slots=True)
@@ -919,6 +939,29 @@ def _hex_bytes(nib: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
 _SAFE_EXACT_US = (1 << 32) * 1_000_000
 
 
+def _template_time(words: _Words, tpl: _Template, m: int) -> tuple[I64, BoolA]:
+    """The timestamps of ``m`` lines of ``tpl`` as :func:`_parse_template` reads them:
+    exact integer µs, then the float rounding the reference does (none needed below
+    ``_SAFE_EXACT_US``); and per line, its digits valid."""
+    k = tpl.secs - tpl.sec_fixed
+    at = 1 + tpl.sec_fixed
+    base = int(tpl.line[1:at] or b"0") * 10**k
+    bad: Any = None
+    if k > 8:
+        (hi, bad), (secs, bad_lo) = _digits(words, at, k - 8), _digits(words, at + k - 8, 8)
+        secs += hi * 100_000_000
+        bad |= bad_lo
+    elif k:
+        secs, bad = _digits(words, at, k)
+    usec, bad_us = _digits(words, tpl.dot + 1, 6)
+    bad = bad_us if bad is None else bad | bad_us
+    exact = usec + base * 1_000_000 if k == 0 else secs * 1_000_000 + usec + base * 1_000_000
+    if m and int(exact.max()) < _SAFE_EXACT_US:
+        return exact, bad == _u(0)
+    t_us, good = contract_us(exact)
+    return t_us, good & (bad == _u(0))
+
+
 def _parse_template(
     aligned: npt.NDArray[np.uint64], st: I64, tpl: _Template, channel: str | None
 ) -> tuple[BoolA, BoolA, ParsedChunk]:
@@ -944,26 +987,7 @@ def _parse_template(
     for j in range(nw):
         add(_fixed_errors(words.at(8 * j), tpl, j))
     m = st.shape[0]  # every row is decoded (rows that do not fit are dropped at the end)
-    # timestamp: exact integer µs, then the float rounding the reference does (none
-    # needed below _SAFE_EXACT_US)
-    k = tpl.secs - tpl.sec_fixed
-    at = 1 + tpl.sec_fixed
-    base = int(tpl.line[1:at] or b"0") * 10**k
-    bad: Any = None
-    if k > 8:
-        (hi, bad), (secs, bad_lo) = _digits(words, at, k - 8), _digits(words, at + k - 8, 8)
-        secs += hi * 100_000_000
-        bad |= bad_lo
-    elif k:
-        secs, bad = _digits(words, at, k)
-    usec, bad_us = _digits(words, tpl.dot + 1, 6)
-    bad = bad_us if bad is None else bad | bad_us
-    exact = usec + base * 1_000_000 if k == 0 else secs * 1_000_000 + usec + base * 1_000_000
-    if m and int(exact.max()) < _SAFE_EXACT_US:
-        t_us, good = exact, bad == _u(0)
-    else:
-        t_us, good = contract_us(exact)
-        good &= bad == _u(0)
+    t_us, good = _template_time(words, tpl, m)
     if tpl.fixed_id is not None:
         can_id = np.full(m, tpl.fixed_id, np.int64)
     elif tpl.extended:

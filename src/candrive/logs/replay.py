@@ -32,7 +32,7 @@ import numpy.typing as npt
 from candrive.codec.classify import CLASSES, CODE
 from candrive.codec.codec import Codec
 from candrive.config import Config
-from candrive.core.ingest import Ingest, interleave, pose_input
+from candrive.core.ingest import FrameCounts, Ingest, interleave, pose_input
 from candrive.core.j1939 import J1939Node
 from candrive.devices.events import MAX_EVENTS, EventLog
 from candrive.errors import DataError
@@ -48,6 +48,7 @@ from candrive.kinematics import Pose
 from candrive.logs.candump import (
     PLAIN_CANDUMP_B,
     PLAIN_CANDUMP_REASON,
+    ChunkParts,
     ParsedChunk,
     channel_key,
     parse_candump_line,
@@ -470,6 +471,10 @@ class ReplayTap:
         """A frame fed one by one, and its class."""
 
 
+# one part's feedback: its lines, their times (µs) and the decoded rows
+_FbPart = tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FeedbackRows]
+
+
 class Replayer:
     """Runs logs through one :class:`~candrive.core.ingest.Ingest`, so the pose carries
     across files."""
@@ -611,12 +616,42 @@ class Replayer:
         classified on its own; only the feedback and the per-frame events are put back
         in line order, the other frames are only counted.
         """
+        cp = parse_chunk_parts(buf, self.opts.log_channel, self._pinned)
+        fb, events = self._classify_parts(cp)
+        fb_lines, fb_t, fb_rows = _in_line_order(fb)
+        slow = self._slow_lines(path, buf, cp, lineno0, events)
+        # events (command inputs, frames of slow lines) in line order, feedback before each
+        events.sort()
+        for lo, hi, k in interleave(fb_lines, [e[0] for e in events]):
+            if hi > lo:
+                self._ingest_feedback(fb_t[lo:hi], fb_rows.take(slice(lo, hi)))
+            if k < 0:
+                break
+            _, part, row = events[k]
+            if part >= 0:
+                pc = cp.parts[part]
+                frame = RawFrame(
+                    int(pc.can_id[row]) & 0x1FFFFFFF,
+                    bytes(pc.data[row, : pc.dlc[row]]),
+                    bool(pc.extended[row]),
+                    is_fd=bool(pc.fd[row]),
+                )
+                self._feed_one(frame, int(pc.t_us[row]))
+            else:
+                msg = slow[row]
+                self.fallback_frames += 1
+                self._feed_one(msg, round(msg.timestamp * 1e6))
+        return lineno0 + cp.nlines
+
+    def _classify_parts(self, cp: ChunkParts) -> tuple[list[_FbPart], list[tuple[int, int, int]]]:
+        """Classify each part of a block and count its frames; returns, per part, the
+        lines, times and rows of its feedback, and the (line, part, row) of its command
+        inputs (events at their place in the stream)."""
         if self._classifier is None:
             self._classifier = ArrayClassifier(self.codec)
-        cp = parse_chunk_parts(buf, self.opts.log_channel, self._pinned)
         counts = np.zeros(len(CLASSES), np.int64)
-        fb: list[tuple[Any, Any, FeedbackRows]] = []  # per part: lines, t, rows of its feedback
-        events: list[tuple[int, int, int]] = []  # (line, part, row) of command inputs
+        fb: list[_FbPart] = []
+        events: list[tuple[int, int, int]] = []
         for k, pc in enumerate(cp.parts):
             if self._want is not None and not pc.channel_ok.all():
                 cp.parts[k] = pc = pc.take(pc.channel_ok)
@@ -639,7 +674,6 @@ class Replayer:
                     pairs, n = np.unique(idm * 2 + ext[unknown], return_counts=True)
                     for key, m in zip(pairs.tolist(), n.tolist(), strict=True):
                         self.seen.add(key >> 1, bool(key & 1), m)
-            # command inputs are per-frame events at their place in the stream
             is_event = (cls < 0) & ~is_fb
             counts += np.bincount(cls[~is_fb & ~is_event], minlength=len(CLASSES))
             if c.fb_rows.shape[0]:
@@ -650,24 +684,21 @@ class Replayer:
         for ci, n_ in enumerate(counts.tolist()):
             if n_:
                 self.ingest.count(CLASSES[ci], n_)
-        # the feedback of all parts in line order
-        if len(fb) == 1:
-            fb_lines, fb_t, fb_rows = fb[0]
-        elif fb:
-            fb_lines = np.concatenate([f[0] for f in fb])
-            fb_t = np.concatenate([f[1] for f in fb])
-            fb_rows = FeedbackRows(
-                *(np.concatenate([getattr(f[2], c) for f in fb]) for c in ("message", "a", "b"))
-            )
-            order = np.argsort(fb_lines, kind="stable")
-            fb_lines, fb_t, fb_rows = fb_lines[order], fb_t[order], fb_rows.take(order)
-        else:
-            fb_lines = fb_t = np.empty(0, np.int64)
-            fb_rows = FeedbackRows(fb_lines, fb_lines, fb_lines)
-        # the lines the bulk parser left: parsed here, in line order.  A malformed one is
-        # only counted, since it changes no state, so it does not cut the run of
-        # feedback around it (a log of good and bad lines alternating was one batch
-        # per line: ten times the reference path's time)
+        return fb, events
+
+    def _slow_lines(
+        self,
+        path: Path,
+        buf: bytes,
+        cp: ChunkParts,
+        lineno0: int,
+        events: list[tuple[int, int, int]],
+    ) -> list[Any]:
+        """The lines the bulk parser left, parsed here; each frame appended to ``events``
+        at its line (part -1, its index in the list returned).  A malformed line is only
+        counted, since it changes no state, so it does not cut the run of feedback around
+        it (a log of good and bad lines alternating was one batch per line: ten times the
+        reference path's time)."""
         slow: list[Any] = []
         starts, ends = cp.starts.tolist(), cp.ends.tolist()
         bad = 0  # malformed lines counted here, once the examples are taken
@@ -699,28 +730,7 @@ class Replayer:
                 slow.append(msg)
         if bad:
             self.ingest.count(FrameClass.MALFORMED_LINE, bad)
-        # events (command inputs, frames of slow lines) in line order, feedback before each
-        events.sort()
-        for lo, hi, k in interleave(fb_lines, [e[0] for e in events]):
-            if hi > lo:
-                self._ingest_feedback(fb_t[lo:hi], fb_rows.take(slice(lo, hi)))
-            if k < 0:
-                break
-            i, part, row = events[k]
-            if part >= 0:
-                pc = cp.parts[part]
-                frame = RawFrame(
-                    int(pc.can_id[row]) & 0x1FFFFFFF,
-                    bytes(pc.data[row, : pc.dlc[row]]),
-                    bool(pc.extended[row]),
-                    is_fd=bool(pc.fd[row]),
-                )
-                self._feed_one(frame, int(pc.t_us[row]))
-            else:
-                msg = slow[row]
-                self.fallback_frames += 1
-                self._feed_one(msg, round(msg.timestamp * 1e6))
-        return lineno0 + cp.nlines
+        return slow
 
     def _ingest_feedback(self, t: npt.NDArray[np.int64], rows: FeedbackRows) -> None:
         """Integrate one run of feedback frames with the odometry's batch path."""
@@ -799,30 +809,56 @@ class Replayer:
         instead (the status is :class:`~candrive.errors.NoFeedbackError`'s)."""
         if self.sink.count:
             return []
-        frames = self.ingest.frames
-        roles = self.robot.roles
-        want = sorted(
-            {
-                f"{roles[r].message.name} (0x{roles[r].frame_id:X})"
-                for r in self.robot.facts.feedback_roles
-            }
+        args = (self.plain_candump, self.seen, self.opts.log_channel, bool(self._want))
+        return [_no_feedback(self.robot, self.ingest.frames, *args)]
+
+
+def _no_feedback(
+    robot: Robot,
+    frames: FrameCounts,
+    plain_candump: int,
+    seen: SeenIds,
+    log_channel: str | None,
+    filtered: bool,
+) -> str:
+    """Replay's hint when nothing was integrated: what the config expects, and what the
+    logs held instead (the IDs seen most; candump's default format)."""
+    roles = robot.roles
+    want = sorted(
+        {f"{roles[r].message.name} (0x{roles[r].frame_id:X})" for r in robot.facts.feedback_roles}
+    )
+    head = "no feedback in these logs"
+    if plain_candump and plain_candump >= frames[FrameClass.MALFORMED_LINE] // 2:
+        return (
+            f"{head}: the lines look like candump's default output; candrive replays "
+            "candump's log format: record with 'candump -L' (or python-can's .log writer)"
         )
-        head = "no feedback in these logs"
-        if self.plain_candump and self.plain_candump >= frames[FrameClass.MALFORMED_LINE] // 2:
-            return [
-                f"{head}: the lines look like candump's default output; candrive replays "
-                "candump's log format: record with 'candump -L' (or python-can's .log writer)"
-            ]
-        line = f"{head}: the config expects {', '.join(want)}"
-        if self.opts.log_channel is not None:
-            line += f" on channel {self.opts.log_channel!r} (--log-channel)"
-        top = self.seen.most()
-        if top:
-            seen = ", ".join(f"0x{i:X}{' (29-bit)' if e else ''} ×{n}" for i, e, n in top)
-            line += f"; the IDs seen most were {seen} (the wrong config, or another channel?)"
-        elif not any(frames.as_dict().values()):
-            line += "; they hold no frames" + (" on that channel" if self._want else "")
-        return [line]
+    line = f"{head}: the config expects {', '.join(want)}"
+    if log_channel is not None:
+        line += f" on channel {log_channel!r} (--log-channel)"
+    top = seen.most()
+    if top:
+        listed = ", ".join(f"0x{i:X}{' (29-bit)' if e else ''} ×{n}" for i, e, n in top)
+        line += f"; the IDs seen most were {listed} (the wrong config, or another channel?)"
+    elif not any(frames.as_dict().values()):
+        line += "; they hold no frames" + (" on that channel" if filtered else "")
+    return line
+
+
+def _in_line_order(fb: list[_FbPart]) -> _FbPart:
+    """The feedback of a block's parts as one run in line order: lines, times, rows."""
+    if len(fb) == 1:
+        return fb[0]
+    if not fb:
+        none = np.empty(0, np.int64)
+        return none, none, FeedbackRows(none, none, none)
+    lines = np.concatenate([f[0] for f in fb])
+    t = np.concatenate([f[1] for f in fb])
+    rows = FeedbackRows(
+        *(np.concatenate([getattr(f[2], c) for f in fb]) for c in ("message", "a", "b"))
+    )
+    order = np.argsort(lines, kind="stable")
+    return lines[order], t[order], rows.take(order)
 
 
 def replay(

@@ -35,18 +35,20 @@ import math
 import signal
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import can
 
+from candrive.codec.codec import Codec
 from candrive.config import Config
-from candrive.core.drive import DriveCore, Received, SendResult
+from candrive.core.drive import DriveCore, Received, SendResult, Snapshot
 from candrive.core.link import Link
 from candrive.devices.j1939_claim import CANNOT_CLAIM_DELAY_MAX_S
 from candrive.errors import BusUnavailable, InUseError
 from candrive.frames import FrameArrays, OutFrame
 from candrive.kinematics import Pose
-from candrive.robot import load_robot
+from candrive.robot import Robot, load_robot
 from candrive.shell import posefile
 from candrive.shell.bus import (
     LOST_ERRNOS,
@@ -66,6 +68,7 @@ __all__ = [
     "STOP_GAP_MAX_S",
     "STOP_STEPS_MAX",
     "Daemon",
+    "Totals",
     "zero_once",
 ]
 
@@ -104,42 +107,35 @@ class Daemon:
         self.codec = self.robot.codec
         self.interface = interface or cfg.can.interface
         self.channel = channel or cfg.can.channel
+        self.port = _Port(cfg, self.codec, self.interface, self.channel)
         self.notify = notifier if notifier is not None else SdNotify()
         self.restore = cfg.state.restore if restore is None else restore
         self.handle_signals = handle_signals  # False: embedded (the demo handles them)
         self.core: DriveCore | None = None
-        self.bus: Any = None
         self.period_s = 1.0 / cfg.control.command_rate_hz
         self._queue: asyncio.Queue[tuple[float, OutFrame]] | None = None
         self._lost: asyncio.Event | None = None
         self._stop: asyncio.Event | None = None
         self._throttle = Throttle(log)
-        self.frames_received = 0
-        self._source: FrameSource | None = None  # how the open bus is read
         self._saving: asyncio.Future[None] | None = None  # a periodic save in its thread
-        self._dropped_before = 0  # kernel drops on sources closed since start
         self._last_motion: OutFrame | None = None  # the last non-zero command sent
-        self._filtered_before = 0
-        # what became of every frame the ticks formed (the stop's totals add up to it)
-        self.frames_formed = 0
-        self.frames_sent = 0
-        self.frames_lost_with_bus = 0  # the send found the interface gone
-        self.frames_left_queued = 0  # still queued when the task group ended
-        self.zero_frames_at_stop = 0  # the stop's own zero commands, sent
-        self._unsent_at_stop = 0  # frames of the stop not sent: the bus was down
+        self.totals = Totals()
+
+    @property
+    def bus(self) -> Any:
+        """The open python-can bus, or None while it is absent or lost."""
+        return self.port.bus
 
     @property
     def kernel_dropped(self) -> int:
         """Frames the kernel dropped because our receive queue was full (SO_RXQ_OVFL)."""
-        src = self._source
-        return self._dropped_before + (src.kernel_dropped if src is not None else 0)
+        return self.port.kernel_dropped
 
     @property
     def frames_filtered(self) -> int:
         """Frames of other ECUs dropped by the software filter (buses the kernel does not
         filter)."""
-        src = self._source
-        return self._filtered_before + (src.filtered if src is not None else 0)
+        return self.port.filtered
 
     # ------------------------------------------------------------------ lifecycle
     def request_stop(self) -> None:
@@ -169,7 +165,7 @@ class Daemon:
         self._queue = asyncio.Queue(SEND_QUEUE)
         self._lost = asyncio.Event()
         self._stop = asyncio.Event()
-        held = self._hold_state_file()  # before anything is read or sent
+        held = _hold_state_file(self.cfg)  # before anything is read or sent
         try:
             return await self._run_held(loop)
         finally:
@@ -194,7 +190,7 @@ class Daemon:
             bus=f"{self.interface}/{self.channel}",
         )
         log.info("%s", self.startup_line(start, origin))
-        self._open()  # the first attempt, whether or not it succeeds
+        self.port.open(self.core)  # the first attempt, whether or not it succeeds
         log.info("running: %s; pose file %s", self.status(), self.cfg.state.file)
         self.notify.notify("READY=1", f"STATUS={self.status()}")
         signals = (signal.SIGTERM, signal.SIGINT) if self.handle_signals else ()
@@ -219,22 +215,6 @@ class Daemon:
             await self._safe_stop()
         return 0
 
-    def _hold_state_file(self) -> posefile.Hold:
-        """The state file's lock: a second daemon on it exits at once (InUseError), and
-        so does a daemon that cannot take it (a link or a directory at the lock's name,
-        no permission), since it could not tell whether another one drives the wheels
-        (on a read-only file system :func:`posefile.hold` locks what is there).  A state
-        file path that holds no regular file is refused first (exit 78)."""
-        posefile.check(self.cfg.state.file, self.cfg.path)
-        try:
-            return posefile.hold(self.cfg.state.file)
-        except OSError as e:
-            raise InUseError(
-                f"cannot lock the state file ({e.strerror or e}): refusing to start, since "
-                "another daemon might drive the same wheels",
-                file=self.cfg.state.file,
-            ) from None
-
     async def _signal_task(self) -> None:
         assert self._stop is not None
         await self._stop.wait()
@@ -246,7 +226,7 @@ class Daemon:
         is closed."""
         core = self.core
         if self._queue is not None:
-            self.frames_left_queued = self._queue.qsize()
+            self.totals.left_queued = self._queue.qsize()
         try:
             if core is not None:
                 for k in range(STOP_STEPS_MAX):
@@ -262,14 +242,14 @@ class Daemon:
                     if k:  # one period apart, bounded whatever the configured rate
                         await asyncio.sleep(min(self.period_s, STOP_GAP_MAX_S))
                     self._send_now(frames)
-            if self._unsent_at_stop:
+            if self.totals.unsent_at_stop:
                 log.error(
                     "bus down at the stop: %d frame(s) of the zero command and the stop "
                     "sequence not sent (drives that watch candrive's heartbeat stop by "
                     "themselves; ExecStopPost's candrive zero tries again)",
-                    self._unsent_at_stop,
+                    self.totals.unsent_at_stop,
                 )
-            self._drain_pending()
+            self.port.drain_at_stop()
             self.notify.notify("STOPPING=1", f"STATUS=stopping; {self.status()}")
             if core is not None:
                 log.info("stopped: %s", self.summary())
@@ -283,71 +263,20 @@ class Daemon:
                 except OSError as e:
                     log.error("cannot persist the pose to %s: %s", self.cfg.state.file, e)
         finally:
-            self._close()
-
-    def _drain_pending(self) -> None:
-        """On stop, after the zero commands: the frames the kernel has already delivered
-        go into the pose (and the counters) before the pose is persisted."""
-        if self._source is None or self.core is None:
-            return
-        try:
-            self._source.drain_at_stop()
-        except (can.CanError, OSError, ValueError) as e:
-            log.warning("pending frames not read at stop: %s", e)
+            self.port.close()
 
     def _send_now(self, frames: list[OutFrame]) -> None:
-        if self.bus is None:
-            self._unsent_at_stop += len(frames)
+        if self.port.bus is None:
+            self.totals.unsent_at_stop += len(frames)
             return
         for f in frames:
             try:
-                self.bus.send(to_message(f), timeout=0)
-                self.zero_frames_at_stop += 1
+                self.port.bus.send(to_message(f), timeout=0)
+                self.totals.zero_at_stop += 1
             except (can.CanError, OSError, ValueError) as e:
                 log.warning("zero command not sent: %s", e)
 
     # ------------------------------------------------------------------ the bus
-    def _open(self) -> bool:
-        try:
-            self.bus = open_bus(
-                self.interface,
-                self.channel,
-                bitrate=self.cfg.can.bitrate,
-                filter_ids=self.codec.input_ids | self.codec.output_ids,
-                filter_masks=self.codec.j1939_filters,
-                fd=self.codec.uses_fd,
-            )
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            self.bus = None
-            assert self.core is not None
-            why = why_unavailable(e, self.interface, self.channel)
-            self.core.link(time.monotonic(), False, why, opening=True)
-            return False
-        return True
-
-    def _start_sync(self) -> None:
-        """SYNC at ``drive.sync_s`` through the bus's periodic sender (it stops with the
-        bus)."""
-        assert self.core is not None
-        sync = self.core.sync()
-        if sync is None or self.bus is None:
-            return
-        frame, period = sync
-        try:
-            self.bus.send_periodic(to_message(frame), period)
-        except (can.CanError, OSError, ValueError, NotImplementedError) as e:
-            log.error("SYNC cannot be sent periodically on %s: %s", self.channel, e)
-
-    def _close(self) -> None:
-        if self._source is not None:
-            self._dropped_before += self._source.kernel_dropped
-            self._filtered_before += self._source.filtered
-            self._source = None
-        bus, self.bus = self.bus, None
-        if bus is not None:
-            with contextlib.suppress(Exception):
-                bus.shutdown()
-
     def _bus_lost(self, why: BaseException | str) -> None:
         assert self.core is not None and self._lost is not None
         self.core.link(time.monotonic(), False, str(why))
@@ -357,17 +286,18 @@ class Daemon:
         loop = asyncio.get_running_loop()
         assert self._lost is not None and self.core is not None
         backoff = BACKOFF_MIN_S
+        port = self.port
         while True:
-            if self.bus is None and not self._open():
+            if port.bus is None and not port.open(self.core):
                 await asyncio.sleep(backoff)
                 backoff = min(backoff * 2, BACKOFF_MAX_S)
                 continue
             backoff = BACKOFF_MIN_S
             self.core.link(time.monotonic(), True)
             self._lost.clear()
-            self._start_sync()
-            self._source = open_source(
-                self.bus,
+            port.start_sync(self.core)
+            port.source = source = open_source(
+                port.bus,
                 self._deliver,
                 self._bus_lost,
                 loop,
@@ -380,19 +310,20 @@ class Daemon:
             try:
                 await self._lost.wait()
             finally:
-                await self._source.aclose()
-            self._close()
+                await source.aclose()
+            port.close()
             await asyncio.sleep(backoff)
 
     def _deliver(self, frames: FrameArrays | Sequence[Received]) -> None:
         """A source's frames, to the core."""
         assert self.core is not None
-        self.frames_received += len(frames)
+        self.totals.received += len(frames)
         self.core.receive(frames)
 
     def _read_pending(self) -> int:
         """Every frame still pending on the bus, to the core (before each tick)."""
-        return 0 if self._source is None else self._source.read_pending()
+        src = self.port.source
+        return 0 if src is None else src.read_pending()
 
     # ------------------------------------------------------------------ tick and send
     async def _tick_task(self) -> None:
@@ -412,7 +343,7 @@ class Daemon:
                 await asyncio.sleep(self._next_wake(nxt) - now)
                 continue
             frames = core.tick(now)
-            self.frames_formed += len(frames)
+            self.totals.formed += len(frames)
             deadline = now + self.period_s
             for f in frames:
                 try:
@@ -432,7 +363,8 @@ class Daemon:
 
     def _next_wake(self, next_tick: float) -> float:
         """The next tick, or the source's next read if that comes first."""
-        return next_tick if self._source is None else self._source.next_read(next_tick)
+        src = self.port.source
+        return next_tick if src is None else src.next_read(next_tick)
 
     async def _send_task(self) -> None:
         q = self._queue
@@ -443,14 +375,15 @@ class Daemon:
             now = time.monotonic()
             if not core.may_send(frame):  # formed before the stop: withheld, not dropped
                 continue
-            if now > deadline or self.bus is None:
+            bus = self.port.bus
+            if now > deadline or bus is None:
                 core.sent(now, SendResult.DROPPED, frame)  # late, or no bus: never sent late
                 continue
             try:
-                self.bus.send(to_message(frame), timeout=0)
+                bus.send(to_message(frame), timeout=0)
             except (can.CanError, OSError, ValueError) as e:
-                if os_errno(e) in LOST_ERRNOS or self.bus is None:
-                    self.frames_lost_with_bus += 1
+                if os_errno(e) in LOST_ERRNOS or self.port.bus is None:
+                    self.totals.lost_with_bus += 1
                     self._bus_lost(e)
                     continue
                 core.sent(now, SendResult.REFUSED, frame)
@@ -458,7 +391,7 @@ class Daemon:
                 continue
             if frame.motion:
                 self._last_motion = frame
-            self.frames_sent += 1
+            self.totals.sent += 1
             core.sent(now, SendResult.SENT, frame)
 
     async def _persist_task(self) -> None:
@@ -487,76 +420,197 @@ class Daemon:
 
     def startup_line(self, start: Pose, origin: str) -> str:
         """The one INFO line at start: bus, IDs, rates and the pose it starts from."""
-        codec = self.codec
-
-        def ids(s: frozenset[int] | tuple[int, ...]) -> str:
-            return ",".join(f"0x{i:03X}" for i in sorted(s)) or "none"
-
-        outs = frozenset(codec.output_ids) - frozenset(codec.command_ids)
-        rm = codec.roles
-        cyc = ", ".join(f"{k} {v * 1e3:g} ms" for k, v in sorted(rm.output_cycle_s.items()))
-        return (
-            f"candrive {self.cfg.kind} on {self.interface}/{self.channel}: "
-            f"inputs {ids(codec.input_ids)} (feedback {ids(codec.feedback_ids)} every "
-            f"{rm.feedback_cycle_s * 1e3:g} ms, stale after {rm.feedback_timeout_s:g} s), "
-            f"commands {ids(codec.command_ids)} at {self.cfg.control.command_rate_hz:g} Hz, "
-            f"outputs {ids(outs)} ({cyc}){self._j1939_words()}; pose x={start.x:.3f} "
-            f"y={start.y:.3f} theta={start.theta:.4f} {origin}"
-        )
-
-    def _j1939_words(self) -> str:
-        """The J1939 node in the start-up line: what it claims, whose DM1 it reads."""
-        j = self.robot.j1939
-        if j is None:
-            return ""
-        said = []
-        if j.name is not None and j.address is not None:
-            then = "".join(f", then 0x{a:02X}" for a in j.address_range)
-            said.append(f"claims 0x{j.address:02X}{then} as NAME 0x{j.name:016X}")
-        if j.sources:
-            said.append(f"reads the DM1 of {', '.join(j.sources.values())}")
-        return "; J1939 node: " + " and ".join(said)
+        return startup_line(self.cfg, self.robot, self.port.where, start, origin)
 
     def summary(self) -> str:
-        """One line of totals, in words: frames received (by class), filtered out, lost in
-        the kernel; the frames the ticks formed and what became of each (the parts add
-        up to the whole), and the stop's own zero commands."""
-        core = self.core
-        assert core is not None
-        snap = core.snapshot(time.monotonic())
-        by_class = " ".join(f"{k}={v}" for k, v in snap.frames.items() if v)
-        c = snap.counters
-        return (
-            f"frames received {self.frames_received} ({by_class or 'none'}), "
-            f"{self.frames_filtered} more filtered out (not our input IDs); "
-            f"lost because our receive queue was full: dropped by the kernel "
-            f"{self.kernel_dropped}; "
-            f"frames formed {self.frames_formed} (commands on {c.commands_sent} control "
-            f"ticks, and the outputs): sent {self.frames_sent}, "
-            f"not sent {c.send_dropped} (refused by the bus or past their one-period deadline), "
-            f"lost with the bus {self.frames_lost_with_bus}, "
-            f"withheld at the stop {c.withheld_at_stop} (motion commands formed before it), "
-            f"still queued at the stop {self.frames_left_queued}; "
-            f"zero commands at the stop {self.zero_frames_at_stop} frames"
-        )
+        """One line of totals, in words (:meth:`Totals.line`)."""
+        assert self.core is not None
+        snap = self.core.snapshot(time.monotonic())
+        return self.totals.line(snap, self.frames_filtered, self.kernel_dropped)
 
     def status(self) -> str:
         """The STATUS= line: the state, faults and pose, and the bus."""
-        core = self.core
-        if core is None:
-            return f"starting; bus {self.interface}/{self.channel} closed"
-        snap = core.snapshot(time.monotonic())
-        link = snap.link
-        bus = f"bus {self.interface}/{self.channel} {link.value}"
-        if link is Link.DOWN:
-            bus += " (retrying)"
-        if self.kernel_dropped:
-            bus += f", {self.kernel_dropped} frames dropped by the kernel"
-        p = snap.pose
-        return (
-            f"{snap.state.name} faults={snap.faults!s} x={p.x:.3f} y={p.y:.3f} "
-            f"theta={math.degrees(p.theta):.1f}°; {bus}"
+        if self.core is None:
+            return f"starting; bus {self.port.where} closed"
+        return _status_line(
+            self.core.snapshot(time.monotonic()), self.port.where, self.kernel_dropped
         )
+
+
+@dataclass(slots=True)
+class Totals:
+    """What became of every frame: received, and each frame the ticks formed (sent, or
+    why not: the parts add up to the whole), and the stop's own zero commands."""
+
+    received: int = 0
+    formed: int = 0
+    sent: int = 0
+    lost_with_bus: int = 0  # the send found the interface gone
+    left_queued: int = 0  # still queued when the task group ended
+    zero_at_stop: int = 0  # the stop's own zero commands, sent
+    unsent_at_stop: int = 0  # frames of the stop not sent: the bus was down
+
+    def line(self, snap: Snapshot, filtered: int, kernel_dropped: int) -> str:
+        """One line of totals, in words: frames received (by class), filtered out, lost
+        in the kernel; the frames formed and what became of each; the stop's zeros."""
+        by_class = " ".join(f"{k}={v}" for k, v in snap.frames.items() if v)
+        c = snap.counters
+        return (
+            f"frames received {self.received} ({by_class or 'none'}), "
+            f"{filtered} more filtered out (not our input IDs); "
+            f"lost because our receive queue was full: dropped by the kernel "
+            f"{kernel_dropped}; "
+            f"frames formed {self.formed} (commands on {c.commands_sent} control "
+            f"ticks, and the outputs): sent {self.sent}, "
+            f"not sent {c.send_dropped} (refused by the bus or past their one-period deadline), "
+            f"lost with the bus {self.lost_with_bus}, "
+            f"withheld at the stop {c.withheld_at_stop} (motion commands formed before it), "
+            f"still queued at the stop {self.left_queued}; "
+            f"zero commands at the stop {self.zero_at_stop} frames"
+        )
+
+
+def _status_line(snap: Snapshot, where: str, kernel_dropped: int) -> str:
+    """The STATUS= line of a running daemon: the state, faults and pose, and the bus."""
+    link = snap.link
+    bus = f"bus {where} {link.value}"
+    if link is Link.DOWN:
+        bus += " (retrying)"
+    if kernel_dropped:
+        bus += f", {kernel_dropped} frames dropped by the kernel"
+    p = snap.pose
+    return (
+        f"{snap.state.name} faults={snap.faults!s} x={p.x:.3f} y={p.y:.3f} "
+        f"theta={math.degrees(p.theta):.1f}°; {bus}"
+    )
+
+
+def _hold_state_file(cfg: Config) -> posefile.Hold:
+    """The state file's lock: a second daemon on it exits at once (InUseError), and
+    so does a daemon that cannot take it (a link or a directory at the lock's name,
+    no permission), since it could not tell whether another one drives the wheels
+    (on a read-only file system :func:`posefile.hold` locks what is there).  A state
+    file path that holds no regular file is refused first (exit 78)."""
+    posefile.check(cfg.state.file, cfg.path)
+    try:
+        return posefile.hold(cfg.state.file)
+    except OSError as e:
+        raise InUseError(
+            f"cannot lock the state file ({e.strerror or e}): refusing to start, since "
+            "another daemon might drive the same wheels",
+            file=cfg.state.file,
+        ) from None
+
+
+def startup_line(cfg: Config, robot: Robot, where: str, start: Pose, origin: str) -> str:
+    """The one INFO line at start: bus, IDs, rates and the pose it starts from."""
+    codec = robot.codec
+
+    def ids(s: frozenset[int] | tuple[int, ...]) -> str:
+        return ",".join(f"0x{i:03X}" for i in sorted(s)) or "none"
+
+    outs = frozenset(codec.output_ids) - frozenset(codec.command_ids)
+    rm = codec.roles
+    cyc = ", ".join(f"{k} {v * 1e3:g} ms" for k, v in sorted(rm.output_cycle_s.items()))
+    return (
+        f"candrive {cfg.kind} on {where}: "
+        f"inputs {ids(codec.input_ids)} (feedback {ids(codec.feedback_ids)} every "
+        f"{rm.feedback_cycle_s * 1e3:g} ms, stale after {rm.feedback_timeout_s:g} s), "
+        f"commands {ids(codec.command_ids)} at {cfg.control.command_rate_hz:g} Hz, "
+        f"outputs {ids(outs)} ({cyc}){_j1939_words(robot)}; pose x={start.x:.3f} "
+        f"y={start.y:.3f} theta={start.theta:.4f} {origin}"
+    )
+
+
+def _j1939_words(robot: Robot) -> str:
+    """The J1939 node in the start-up line: what it claims, whose DM1 it reads."""
+    j = robot.j1939
+    if j is None:
+        return ""
+    said = []
+    if j.name is not None and j.address is not None:
+        then = "".join(f", then 0x{a:02X}" for a in j.address_range)
+        said.append(f"claims 0x{j.address:02X}{then} as NAME 0x{j.name:016X}")
+    if j.sources:
+        said.append(f"reads the DM1 of {', '.join(j.sources.values())}")
+    return "; J1939 node: " + " and ".join(said)
+
+
+class _Port:
+    """The bus as the daemon holds it: opened (and opened again after a loss) with the
+    codec's filters, read through a frame source (:mod:`candrive.shell.sources`),
+    closed; the kernel's and the software filter's counts across every source."""
+
+    def __init__(self, cfg: Config, codec: Codec, interface: str, channel: str) -> None:
+        self.cfg = cfg
+        self.codec = codec
+        self.interface = interface
+        self.channel = channel
+        self.where = f"{interface}/{channel}"
+        self.bus: Any = None
+        self.source: FrameSource | None = None  # how the open bus is read
+        self._dropped_before = 0  # kernel drops on sources closed since start
+        self._filtered_before = 0
+
+    @property
+    def kernel_dropped(self) -> int:
+        src = self.source
+        return self._dropped_before + (src.kernel_dropped if src is not None else 0)
+
+    @property
+    def filtered(self) -> int:
+        src = self.source
+        return self._filtered_before + (src.filtered if src is not None else 0)
+
+    def open(self, core: DriveCore) -> bool:
+        """One attempt; a failure is told to ``core`` (the link is down, and why)."""
+        try:
+            self.bus = open_bus(
+                self.interface,
+                self.channel,
+                bitrate=self.cfg.can.bitrate,
+                filter_ids=self.codec.input_ids | self.codec.output_ids,
+                filter_masks=self.codec.j1939_filters,
+                fd=self.codec.uses_fd,
+            )
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            self.bus = None
+            why = why_unavailable(e, self.interface, self.channel)
+            core.link(time.monotonic(), False, why, opening=True)
+            return False
+        return True
+
+    def start_sync(self, core: DriveCore) -> None:
+        """SYNC at ``drive.sync_s`` through the bus's periodic sender (it stops with the
+        bus)."""
+        sync = core.sync()
+        if sync is None or self.bus is None:
+            return
+        frame, period = sync
+        try:
+            self.bus.send_periodic(to_message(frame), period)
+        except (can.CanError, OSError, ValueError, NotImplementedError) as e:
+            log.error("SYNC cannot be sent periodically on %s: %s", self.channel, e)
+
+    def drain_at_stop(self) -> None:
+        """On stop, after the zero commands: the frames the kernel has already delivered
+        go into the pose (and the counters) before the pose is persisted."""
+        if self.source is None:
+            return
+        try:
+            self.source.drain_at_stop()
+        except (can.CanError, OSError, ValueError) as e:
+            log.warning("pending frames not read at stop: %s", e)
+
+    def close(self) -> None:
+        if self.source is not None:
+            self._dropped_before += self.source.kernel_dropped
+            self._filtered_before += self.source.filtered
+            self.source = None
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
 
 
 async def zero_once(cfg: Config, interface: str | None, channel: str | None) -> int:

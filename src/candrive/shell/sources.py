@@ -33,7 +33,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from candrive.core.drive import VECTOR_MIN, Received
+from candrive.core.dispatch import VECTOR_MIN, Received
 from candrive.frames import FrameArrays, RawFrame, RxBatch
 from candrive.shell.bus import Masked, bus_fileno, kernel_filtered, passes_filters
 from candrive.shell.recvmmsg import BatchReader, SocketReader, raw_can_socket
@@ -184,7 +184,7 @@ class RawSocketSource(FrameSource):
     def read_pending(self) -> int:
         """Every frame queued on the raw socket, to the sink in one go.
 
-        The first :data:`~candrive.core.drive.VECTOR_MIN` are read with ``recvmsg``
+        The first :data:`~candrive.core.dispatch.VECTOR_MIN` are read with ``recvmsg``
         (:meth:`SocketReader.drain`); if more are queued (a full bus, a backlog), the
         rest, and the next read whole, with ``recvmmsg`` as arrays
         (:class:`~candrive.shell.recvmmsg.BatchReader`), which the core classifies and decodes as

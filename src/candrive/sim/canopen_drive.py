@@ -48,9 +48,9 @@ from typing import Any, Protocol
 import can
 import canopen
 from canopen import SdoAbortedError
-from canopen.objectdictionary import ODArray, ODRecord, ODVariable
-from canopen.pdo import PdoMap, PdoMaps
 
+from candrive.sim.canopen_comm import DriveComm
+from candrive.sim.canopen_pdo import NMT_OPERATIONAL, od_get, od_store
 from candrive.throttle import LogThrottle
 
 __all__ = [
@@ -86,7 +86,6 @@ EDS_PATH = Path(__file__).resolve().parent.parent / "data" / "eds" / "cia402-whe
 
 EMCY_HEARTBEAT = 0x8130  # CiA 301: life guard error or heartbeat error
 EMCY_STO = 0x5441  # CiA 402 device hardware, contacts: the safe-torque-off input
-EMCY_PDO_LENGTH = 0x8210  # CiA 301: PDO not processed due to length error
 
 # CiA 301's SDO abort codes that the drive sends (with their meaning, for logs and tests)
 ABORT_CODES: Mapping[int, str] = {
@@ -105,17 +104,8 @@ ABORT_CODES: Mapping[int, str] = {
     0x08000000: "general error",
     0x08000022: "data cannot be transferred or stored because of the present device state",
 }
-_INVALID = 0x06090030
-_TOO_HIGH = 0x06090031
-_TOO_LOW = 0x06090032
-_NOT_MAPPABLE = 0x06040041
-_PDO_LENGTH = 0x06040042
 
-_NMT_OPERATIONAL = "OPERATIONAL"
-_NMT_STOPPED = "STOPPED"
-_SUPPORTED_MODES = frozenset({0, 2, 3, 9})  # no mode, vl, pv, csv (0x6502 = 0x106)
 _MODE_VL, _MODE_PV, _MODE_CSV = 2, 3, 9
-_PDO_INVALID = 1 << 31
 
 
 # ---------------------------------------------------------------- the CiA 402 tables
@@ -256,6 +246,62 @@ def _ramp(v: float, target: float, dt: float, accel: float, decel: float) -> flo
     return v
 
 
+def _target(mode: int, get: Callable[[int], int], csv_target: int) -> int:
+    """The velocity target of ``mode`` (0x60FF, csv's as of the last SYNC, 0x6042)."""
+    if mode == _MODE_PV:
+        return get(0x60FF)
+    if mode == _MODE_CSV:
+        return csv_target
+    if mode == _MODE_VL:
+        return get(0x6042)
+    return 0
+
+
+def _next_demand(
+    state: State, v: float, dt: float, cw: int, mode: int, hung: bool, csv_target: int,
+    get: Callable[[int], int],
+) -> float:  # fmt: skip
+    """The profile's velocity demand after ``dt`` from ``v``, by the drive's state and
+    mode, its controlword ``cw`` and its objects (``get``: 0x6083-0x6085 accelerations,
+    0x605A quick stop option, the targets)."""
+    decel = float(get(0x6084))
+    quick = float(get(0x6085))
+    if hung or state is State.FAULT_REACTION_ACTIVE:
+        return _ramp(v, 0.0, dt, quick, quick)
+    if state is State.QUICK_STOP_ACTIVE:
+        option = get(0x605A)
+        if option == 0:
+            return 0.0  # disable the drive function: the wheel coasts
+        rate = decel if option in (1, 5) else quick
+        return _ramp(v, 0.0, dt, rate, rate)
+    if state is not State.OPERATION_ENABLED:
+        return 0.0  # the power stage is off
+    accel = float(get(0x6083))
+    if cw & 0x0100:  # halt
+        return _ramp(v, 0.0, dt, decel, decel)
+    if mode == _MODE_CSV:
+        return float(csv_target)  # the master interpolates
+    if mode == _MODE_VL:
+        if not cw & 0x0010:  # ramp function disabled: stop at once
+            return _ramp(v, 0.0, dt, quick, quick)
+        if not cw & 0x0020:  # ramp locked: hold the demand
+            return v
+        return _ramp(v, float(get(0x6042)) if cw & 0x0040 else 0.0, dt, accel, decel)
+    if mode == _MODE_PV:
+        return _ramp(v, float(get(0x60FF)), dt, accel, decel)
+    return _ramp(v, 0.0, dt, decel, decel)
+
+
+def _error_register(fault: int, sto: bool, warning: int | None, comm_error: bool) -> int:
+    """0x1001 from the errors present: the fault's code, the safe-torque-off, a
+    warning's code, a lost heartbeat (:func:`error_register` of each)."""
+    reg = error_register(warning) if warning is not None else 0
+    for code in (fault, EMCY_STO if sto else 0, EMCY_HEARTBEAT if comm_error else 0):
+        if code:
+            reg |= error_register(code)
+    return reg
+
+
 # ---------------------------------------------------------------- what goes wrong
 
 
@@ -389,17 +435,6 @@ class IdealWheels:
 # ---------------------------------------------------------------- one drive
 
 
-@dataclass
-class _Tpdo:
-    """A TPDO's transmission bookkeeping."""
-
-    next_due: float = math.inf
-    last_sent: float = -math.inf
-    last_data: bytes | None = None
-    last_status: int | None = None
-    syncs: int = 0
-
-
 class SimDrive:
     """One simulated CiA 402 drive: a ``canopen.LocalNode`` on ``network``.
 
@@ -412,23 +447,8 @@ class SimDrive:
         self.spec = spec
         self.wheel = spec.wheel
         self.network = network
-        od = canopen.import_od(str(spec.eds), spec.node_id)
-        self.node = canopen.LocalNode(spec.node_id, od)
-        network.add_node(self.node)
-        nid = spec.node_id
-        # SDO requests and NMT commands go through the drive first, which answers only
-        # when it is powered, not hung and in an NMT state that allows it
-        network.unsubscribe(0x600 + nid, self.node.sdo.on_request)
-        network.subscribe(0x600 + nid, self._on_sdo)
-        network.unsubscribe(0, self.node.nmt.on_command)
-        network.subscribe(0, self._on_nmt)
-        network.subscribe(0x80, self._on_sync)
-        self.node.add_read_callback(self._on_read)
-        self.node.add_write_callback(self._on_write)
-        self._rpdos = _maps(self.node.rpdo.map)
-        self._tpdos = _maps(self.node.tpdo.map)
-        for m in self._rpdos.values():
-            m.add_callback(self._on_rpdo)
+        self.comm = DriveComm(self, network)  # its CANopen side
+        self.node = self.comm.node
         self.state = State.NOT_READY_TO_SWITCH_ON
         # (t, state, transition number) and (t, code, error register) of the EMCYs sent,
         # the latest of each
@@ -440,7 +460,7 @@ class SimDrive:
         self.demand = 0.0  # velocity demand, the drive's units/s
         self.velocity_actual = 0.0
         self.position_actual = spec.counter_start
-        self._now = 0.0
+        self.now = 0.0
         self._t_last: float | None = None
         self._pos_offset = 0.0
         self._pos_raw = 0.0
@@ -453,25 +473,18 @@ class SimDrive:
         self._comm_error = False
         self._init_until: float | None = None
         self._power_on_at: float | None = None
-        self._hb_node = 0  # the consumer heartbeat's producer (0x1016 sub 1)
-        self._hb_time_s = 0.0
-        self._hb_last: float | None = None  # its last heartbeat; None: not monitoring
-        self._tpdo: dict[int, _Tpdo] = {}
-        self._rpdo_pending: dict[int, bytes] = {}
-        self._subscribed: list[tuple[int, Callable[..., None]]] = []
-        self._pdo_dirty = False
 
     # ------------------------------------------------------------ what the bus calls
 
     def start(self, now: float) -> None:
         """Power on (unless the node is silent)."""
-        self._now = now
+        self.now = now
         if not self.spec.silent:
-            self._boot(now)
+            self.boot(now)
 
     def apply(self, what: Injection, now: float) -> None:
         """Inject ``what`` now."""
-        self._now = now
+        self.now = now
         if isinstance(what, PowerLoss):
             self._power_off(now)
             self._power_on_at = now + what.seconds
@@ -483,7 +496,7 @@ class SimDrive:
         elif isinstance(what, SafeTorqueOff):
             self._sto_active = True
             self._sto_until = None if what.seconds is None else now + what.seconds
-            self._emcy(EMCY_STO, now)
+            self.emcy(EMCY_STO, now)
             if self.state in _VOLTAGE and self.state is not State.FAULT_REACTION_ACTIVE:
                 self._enter(State.SWITCH_ON_DISABLED, None, now)
         elif isinstance(what, HeartbeatStop):
@@ -494,18 +507,18 @@ class SimDrive:
             self.node.nmt.stop_heartbeat()
         elif isinstance(what, DriveWarning):
             self._warning = (what.code, now + what.seconds)
-            self._emcy(what.code, now)
+            self.emcy(what.code, now)
 
     def update(self, now: float) -> None:
         """Run the drive's clocks and its velocity profile up to ``now``."""
-        self._now = now
+        self.now = now
         dt = 0.0 if self._t_last is None else max(0.0, now - self._t_last)
         self._t_last = now
         if not self.powered:
             self.demand = 0.0
             if self._power_on_at is not None and now >= self._power_on_at:
                 self._power_on_at = None
-                self._boot(now)
+                self.boot(now)
             return
         if self._init_until is not None and now >= self._init_until:
             self._init_until = None
@@ -517,7 +530,10 @@ class SimDrive:
         if self._warning is not None and now >= self._warning[1]:
             self._warning = None
             self._error_gone(now)
-        self.demand = self._next_demand(dt)
+        self.demand = _next_demand(
+            self.state, self.demand, dt, self._controlword, self.mode, self.hung,
+            self._csv_target, self._get,
+        )  # fmt: skip
         if self._stopped():
             if self.state is State.FAULT_REACTION_ACTIVE:
                 self._enter(State.FAULT, 14, now)
@@ -534,25 +550,7 @@ class SimDrive:
 
     def transmit_due(self, now: float) -> None:
         """Send the event-driven TPDOs that are due (event timer, statusword change)."""
-        if not self._talks() or self.node.nmt.state != _NMT_OPERATIONAL:
-            return
-        status = self.statusword
-        for num, m in self._tpdos.items():
-            book = self._tpdo.get(num)
-            if book is None or not m.enabled or m.trans_type is None or m.trans_type < 254:
-                continue
-            timer_s = (m.event_timer or 0) / 1000.0
-            inhibit_s = (m.inhibit_time or 0) / 10_000.0
-            changed = (
-                book.last_status is not None
-                and status != book.last_status
-                and any(v.index == 0x6041 for v in m.map)
-            )
-            if timer_s > 0 and now >= book.next_due:
-                book.next_due = max(book.next_due + timer_s, now + 0.5 * timer_s)
-            elif not (changed and now - book.last_sent >= inhibit_s):
-                continue
-            self._send_tpdo(m, book, now, status)
+        self.comm.pdos.transmit_due(now)
 
     def next_deadline(self) -> float:
         """When the drive next has something to do by itself (absent any frame)."""
@@ -565,12 +563,13 @@ class SimDrive:
                 times.append(t)
         if self._warning is not None:
             times.append(self._warning[1])
-        if self._hb_last is not None:
-            times.append(self._hb_last + self._hb_time_s)
-        if self.node.nmt.state == _NMT_OPERATIONAL:
-            times += [b.next_due for b in self._tpdo.values()]
+        comm = self.comm
+        if comm.consumer_last is not None:
+            times.append(comm.consumer_last + comm.consumer_time_s)
+        if self.node.nmt.state == NMT_OPERATIONAL:
+            times += comm.pdos.next_due()
         if self.demand != 0.0 or self.velocity_actual != 0.0:
-            times.append(self._now + 0.005)  # the profile and the wheel are moving
+            times.append(self.now + 0.005)  # the profile and the wheel are moving
         return min(times)
 
     def shutdown(self) -> None:
@@ -581,7 +580,7 @@ class SimDrive:
     def bus_replaced(self) -> None:
         """The network has a new bus: the heartbeat producer starts again on it."""
         ms = self._get(0x1017)
-        if self._talks() and not self.heartbeat_stopped and ms:
+        if self.talks() and not self.heartbeat_stopped and ms:
             self.node.nmt.start_heartbeat(ms)
 
     # ------------------------------------------------------------ what can be read
@@ -600,7 +599,8 @@ class SimDrive:
         mode = self.mode
         standing = abs(self.velocity_actual) <= self._get(0x606F)
         if self.state is State.OPERATION_ENABLED:
-            target = 0.0 if self._controlword & 0x0100 else float(self._target(mode))
+            halted = self._controlword & 0x0100
+            target = 0.0 if halted else float(_target(mode, self._get, self._csv_target))
             if abs(target - self.velocity_actual) <= self._get(0x606D):
                 sw |= 0x0400  # target reached
             if mode == _MODE_PV and standing:
@@ -630,10 +630,10 @@ class SimDrive:
 
     # ------------------------------------------------------------ boot and power
 
-    def _boot(self, now: float) -> None:
+    def boot(self, now: float) -> None:
         """Power-on or reset node: defaults (and the stored parameters), Not ready to
         switch on, the boot-up message, pre-operational."""
-        self._reset_values(range(0x0000, 0x10000))
+        self.comm.reset_values(range(0x0000, 0x10000))
         self.powered = True
         self.hung = False
         self.heartbeat_stopped = False
@@ -650,34 +650,15 @@ class SimDrive:
         if not self.spec.keep_position:
             self._pos_offset = self._pos_raw
             self.measured(self.velocity_actual, self._pos_raw)
-        self._restart_communication(now)
-
-    def _restart_communication(self, now: float) -> None:
-        """The communication part of a boot: consumer off, PDOs read anew, the boot-up
-        message, pre-operational (the heartbeat starts with 0x1017's value)."""
-        self._set_consumer(0, 0.0)
-        self._comm_error = False
-        self._reload_pdos()
-        self.node.nmt.state = "INITIALISING"  # python canopen sends the boot-up message
-        self.node.nmt.state = "PRE-OPERATIONAL"  # and starts the heartbeat (0x1017)
-        log.info("node %d (%s): boot-up", self.spec.node_id, self.wheel)
-
-    def _reset_values(self, indices: range) -> None:
-        store = self.node.data_store
-        for index in [i for i in store if i in indices]:
-            del store[index]
-        for (index, sub), value in self.spec.stored.items():
-            if index in indices:
-                entry = self._entry(index, sub)
-                store.setdefault(index, {})[sub] = entry.encode_raw(value)
+        self.comm.restart()
 
     def _power_off(self, now: float) -> None:
-        self._now = now
+        self.now = now
         self.node.nmt.stop_heartbeat()
         self.powered = False
         self.demand = 0.0
         self._init_until = None
-        self._hb_last = None
+        self.comm.consumer_last = None
         log.info("node %d (%s): power lost", self.spec.node_id, self.wheel)
 
     def _initialised(self, now: float) -> None:
@@ -685,14 +666,14 @@ class SimDrive:
         if self.spec.start_fault is not None:
             self._fault_code = self.spec.start_fault
             self._enter(State.FAULT, 13, now)
-            self._emcy(self.spec.start_fault, now)
+            self.emcy(self.spec.start_fault, now)
         elif self.spec.start_quick_stop:
             self._store(0x605A, 0, 6)  # stay in Quick stop active
             self._enter(State.QUICK_STOP_ACTIVE, 11, now)
         else:
             self._enter(State.SWITCH_ON_DISABLED, 1, now)
 
-    def _talks(self) -> bool:
+    def talks(self) -> bool:
         return self.powered and not self.hung
 
     # ------------------------------------------------------------ the state machine
@@ -700,18 +681,12 @@ class SimDrive:
     def _enter(self, state: State, number: int | None, now: float) -> None:
         if state is self.state:
             return
-        log.debug(
-            "node %d (%s): %s -> %s (%s)",
-            self.spec.node_id,
-            self.wheel,
-            self.state.label,
-            state.label,
-            number,
-        )
+        was, nid = self.state.label, self.spec.node_id
+        log.debug("node %d (%s): %s -> %s (%s)", nid, self.wheel, was, state.label, number)
         self.state = state
         self.transitions.append((now, state, number))
 
-    def _command(self, controlword: int) -> None:
+    def command(self, controlword: int) -> None:
         command = decode_controlword(controlword, self._controlword)
         self._controlword = controlword
         if command is None:
@@ -724,15 +699,15 @@ class SimDrive:
         state, number = to
         if command is Command.FAULT_RESET:
             self._fault_code = 0
-            self._error_gone(self._now)
-        self._enter(state, number, self._now)
+            self._error_gone(self.now)
+        self._enter(state, number, self.now)
 
     def _fault(self, code: int, now: float) -> None:
         if self.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             return
         self._fault_code = code
         log.info("node %d (%s): fault 0x%04X", self.spec.node_id, self.wheel, code)
-        self._emcy(code, now)
+        self.emcy(code, now)
         self._enter(State.FAULT_REACTION_ACTIVE, 13, now)
 
     def _quick_stop_option(self) -> int:
@@ -741,111 +716,55 @@ class SimDrive:
     def _stopped(self) -> bool:
         return self.demand == 0.0 and abs(self.velocity_actual) <= self._get(0x606F)
 
-    def _target(self, mode: int) -> int:
-        if mode == _MODE_PV:
-            return self._get(0x60FF)
-        if mode == _MODE_CSV:
-            return self._csv_target
-        if mode == _MODE_VL:
-            return self._get(0x6042)
-        return 0
-
-    def _next_demand(self, dt: float) -> float:
-        """The profile's velocity demand after ``dt``, by state and mode."""
-        v = self.demand
-        decel = float(self._get(0x6084))
-        quick = float(self._get(0x6085))
-        if self.hung or self.state is State.FAULT_REACTION_ACTIVE:
-            return _ramp(v, 0.0, dt, quick, quick)
-        if self.state is State.QUICK_STOP_ACTIVE:
-            option = self._quick_stop_option()
-            if option == 0:
-                return 0.0  # disable the drive function: the wheel coasts
-            rate = decel if option in (1, 5) else quick
-            return _ramp(v, 0.0, dt, rate, rate)
-        if self.state is not State.OPERATION_ENABLED:
-            return 0.0  # the power stage is off
-        cw = self._controlword
-        accel = float(self._get(0x6083))
-        mode = self.mode
-        if cw & 0x0100:  # halt
-            return _ramp(v, 0.0, dt, decel, decel)
-        if mode == _MODE_CSV:
-            return float(self._csv_target)  # the master interpolates
-        if mode == _MODE_VL:
-            if not cw & 0x0010:  # ramp function disabled: stop at once
-                return _ramp(v, 0.0, dt, quick, quick)
-            if not cw & 0x0020:  # ramp locked: hold the demand
-                return v
-            target = float(self._get(0x6042)) if cw & 0x0040 else 0.0
-            return _ramp(v, target, dt, accel, decel)
-        if mode == _MODE_PV:
-            return _ramp(v, float(self._get(0x60FF)), dt, accel, decel)
-        return _ramp(v, 0.0, dt, decel, decel)
-
     # ------------------------------------------------------------ errors and EMCY
 
-    def _emcy(self, code: int, now: float) -> None:
-        reg = self._error_register() | (error_register(code) if code else 0)
-        if self._talks():
+    def emcy(self, code: int, now: float) -> None:
+        reg = self.error_register_now() | (error_register(code) if code else 0)
+        if self.talks():
             self.emcys.append((now, code, reg))
             self.node.emcy.send(code, reg)
 
-    def _error_register(self) -> int:
-        reg = 0
-        for code in (self._fault_code, EMCY_STO if self._sto_active else 0):
-            if code:
-                reg |= error_register(code)
-        if self._warning is not None:
-            reg |= error_register(self._warning[0])
-        if self._comm_error:
-            reg |= error_register(EMCY_HEARTBEAT)
-        return reg
+    def error_register_now(self) -> int:
+        """0x1001 now."""
+        warning = None if self._warning is None else self._warning[0]
+        return _error_register(self._fault_code, self._sto_active, warning, self._comm_error)
 
     def _error_gone(self, now: float) -> None:
         """An error went away: the EMCY error reset once nothing is left."""
-        if self._error_register() == 0:
-            self._emcy(0x0000, now)
+        if self.error_register_now() == 0:
+            self.emcy(0x0000, now)
 
     # ------------------------------------------------------------ the heartbeat consumer
 
-    def _set_consumer(self, producer: int, time_s: float) -> None:
-        if self._hb_node:
-            with contextlib.suppress(KeyError, ValueError):
-                self.network.unsubscribe(0x700 + self._hb_node, self._on_master_heartbeat)
-        self._hb_node = producer if time_s > 0 else 0
-        self._hb_time_s = time_s
-        self._hb_last = None  # CiA 301: monitoring starts with the first heartbeat
-        if self._hb_node:
-            self.network.subscribe(0x700 + self._hb_node, self._on_master_heartbeat)
-
-    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if not self._talks():
-            return
-        self._hb_last = self._now
+    def comm_restored(self) -> None:
+        """The master's heartbeat heard: a communication error it caused is gone."""
         if self._comm_error:
             self._comm_error = False
-            self._error_gone(self._now)
+            self._error_gone(self.now)
+
+    def comm_reset(self) -> None:
+        """A boot's, or a reset communication's, restart of communication."""
+        self._comm_error = False
+
+    def synced(self) -> None:
+        """A SYNC, its RPDOs applied: csv's target takes effect."""
+        self._csv_target = self._get(0x60FF)
 
     def watch_master(self, now: float) -> None:
         """The consumer heartbeat: candrive's heartbeat is late, react per 0x6007.  Run
         after the round's frames are dispatched, so a simulator that was itself starved
         judges by the heartbeats that had arrived by ``now``, not by its own lateness."""
-        if not self.powered or self.hung or self._hb_last is None:
+        if not self.powered or self.hung or not self.comm.consumer_late(now):
             return
-        if now - self._hb_last <= self._hb_time_s:
-            return
-        self._hb_last = None  # one event; monitoring resumes with the next heartbeat
         self._comm_error = True
-        log.info(
-            "node %d (%s): heartbeat of node %d lost", self.spec.node_id, self.wheel, self._hb_node
-        )
+        producer = self.comm.consumer_node
+        log.info("node %d (%s): heartbeat of node %d lost", self.spec.node_id, self.wheel, producer)
         option = self._get(0x6007)
         if option == 1:
             self._comm_error = False  # the fault carries it from here
             self._fault(EMCY_HEARTBEAT, now)
             return
-        self._emcy(EMCY_HEARTBEAT, now)
+        self.emcy(EMCY_HEARTBEAT, now)
         command = {2: Command.DISABLE_VOLTAGE, 3: Command.QUICK_STOP}.get(option)
         if command is not None:
             to = transition(self.state, command, self._quick_stop_option())
@@ -854,263 +773,16 @@ class SimDrive:
 
     # ------------------------------------------------------------ frames in
 
-    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if not self._talks() or len(data) < 2 or data[1] not in (0, self.spec.node_id):
-            return
-        was = self.node.nmt.state
-        self.node.nmt.on_command(can_id, data, timestamp)
-        if data[0] == 0x81:  # reset node
-            self._boot(self._now)
-        elif data[0] == 0x82:  # reset communication
-            self._reset_values(range(0x1000, 0x2000))
-            self._restart_communication(self._now)
-        now_state = self.node.nmt.state
-        if now_state == _NMT_OPERATIONAL and was != _NMT_OPERATIONAL:
-            self._start_pdos()
-        elif now_state != _NMT_OPERATIONAL:
-            self._rpdo_pending.clear()
-
-    def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if not self._talks() or self.node.nmt.state == _NMT_STOPPED or len(data) < 4:
-            return
-        ccs = data[0] & 0xE0
-        index, sub = struct.unpack_from("<HB", data, 1)
-        if ccs in (0x20, 0x40):  # initiate download / upload
-            code = self.spec.aborts.get((index, sub), self.spec.aborts.get((index, None)))
-            if code is not None:
-                self.network.send_message(
-                    0x580 + self.spec.node_id, struct.pack("<BHBL", 0x80, index, sub, code)
-                )
-                return
-        if data[0] & 0xE3 == 0x22:  # expedited, size not indicated: the object's own size
-            data = self._sized(data, index, sub)
-        self.node.sdo.on_request(can_id, data, timestamp)
-        if self._pdo_dirty:
-            self._reload_pdos()
-
-    def _sized(self, data: bytearray, index: int, sub: int) -> bytearray:
-        try:
-            entry = self._entry(index, sub)
-        except KeyError:
-            return data  # python canopen answers: no such object
-        if not entry.fixed_size or len(entry) > 32:
-            return data
-        out = bytearray(data)
-        out[0] = 0x23 | (4 - len(entry) // 8) << 2
-        return out
-
-    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if not self._talks() or self.node.nmt.state != _NMT_OPERATIONAL:
-            return
-        for num, payload in sorted(self._rpdo_pending.items()):
-            m = self._rpdos[num]
-            m.data = bytearray(payload)
-            self._apply_rpdo(m)
-        self._rpdo_pending.clear()
-        self._csv_target = self._get(0x60FF)
-        status = self.statusword
-        for num, m in self._tpdos.items():
-            book = self._tpdo.get(num)
-            if book is None or not m.enabled or m.trans_type is None or m.trans_type > 240:
-                continue
-            if m.trans_type == 0:  # acyclic synchronous: at a SYNC, when the data changed
-                if self._tpdo_data(m) != book.last_data:
-                    self._send_tpdo(m, book, self._now, status)
-                continue
-            book.syncs += 1
-            if book.syncs >= m.trans_type:
-                book.syncs = 0
-                self._send_tpdo(m, book, self._now, status)
-
-    def _on_rpdo(self, m: PdoMap) -> None:
-        if not self._talks() or self.node.nmt.state != _NMT_OPERATIONAL:
-            return
-        if len(m.data) < (m.length + 7) // 8:
-            self._emcy(EMCY_PDO_LENGTH, self._now)
-            return
-        num = next(n for n, x in self._rpdos.items() if x is m)
-        if m.trans_type is not None and m.trans_type <= 240:
-            self._rpdo_pending[num] = bytes(m.data)  # CiA 301: applied at the next SYNC
-        else:
-            self._apply_rpdo(m)
-
-    def _apply_rpdo(self, m: PdoMap) -> None:
-        for var in m.map:
-            try:
-                self.node.set_data(var.index, var.subindex, var.get_data(), check_writable=True)
-            except SdoAbortedError as e:
-                log.debug(
-                    "node %d: RPDO value for 0x%04X refused: %s", self.spec.node_id, var.index, e
-                )
-
     # ------------------------------------------------------------ the object dictionary
-
-    def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
-        if index == 0x6041:
-            return self.statusword
-        if index == 0x6061:
-            return self.mode
-        if index == 0x6064:
-            return self.position_actual
-        if index == 0x606C:
-            return _clamp(round(self.velocity_actual), 32)
-        if index == 0x6043:
-            return _clamp(round(self.demand), 16)
-        if index == 0x6044:
-            return _clamp(round(self.velocity_actual), 16)
-        if index == 0x603F:
-            return self.error_code
-        if index == 0x1001:
-            return self._error_register()
-        return None
-
-    def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
-        """Check a write as the drive would (raising the SDO abort), then act on it;
-        python canopen stores the value afterwards."""
-        if index == 0x1017 and self.heartbeat_stopped:
-            self.node.nmt.stop_heartbeat()  # python canopen's NMT slave restarted it
-        if not od.fixed_size:
-            return
-        value = od.decode_raw(bytes(data))
-        assert isinstance(value, int | float)
-        if 0x1400 <= index < 0x1C00:
-            self._check_pdo_write(index, subindex, int(value))
-            self._pdo_dirty = True
-        if od.min is not None and value < od.min:
-            raise SdoAbortedError(_TOO_LOW)
-        if od.max is not None and value > od.max:
-            raise SdoAbortedError(_TOO_HIGH)
-        if index == 0x6060 and value not in _SUPPORTED_MODES:
-            raise SdoAbortedError(_INVALID)
-        if index == 0x1016 and subindex >= 1:
-            producer, ms = (int(value) >> 16) & 0xFF, int(value) & 0xFFFF
-            if ms and not 1 <= producer <= 127:
-                raise SdoAbortedError(_INVALID)
-            self._set_consumer(producer, ms / 1000.0)
-        elif index == 0x6040:
-            self._command(int(value))
-
-    def _check_pdo_write(self, index: int, sub: int, value: int) -> None:
-        """CiA 301's rules for PDO parameters: a COB-ID's CAN-ID changes only while the
-        PDO is not valid, a mapping only while the PDO is not valid and (its entries)
-        while the number of mapped objects is 0; mapped objects must exist, be mappable
-        and fit 8 bytes."""
-        receive = index < 0x1800
-        if index & 0x0200:  # mapping (0x16xx, 0x1Axx) of the PDO at index - 0x200
-            if self._valid(index - 0x200):
-                raise SdoAbortedError(_INVALID)
-            if sub == 0:
-                if value > 8:
-                    raise SdoAbortedError(_PDO_LENGTH)
-                bits = 0
-                for i in range(1, value + 1):
-                    entry = self._get(index, i)
-                    bits += self._mappable_bits(entry, receive)
-                if bits > 64:
-                    raise SdoAbortedError(_PDO_LENGTH)
-            else:
-                if self._get(index, 0):
-                    raise SdoAbortedError(_INVALID)
-                if value:
-                    self._mappable_bits(value, receive)
-            return
-        if sub == 1:
-            valid_now, valid_new = self._valid(index), not value & _PDO_INVALID
-            if value & (1 << 29) or value & 0x1FFFF800:
-                raise SdoAbortedError(_INVALID)  # 11-bit CAN-IDs only
-            if valid_now and valid_new and (value & 0x7FF) != (self._get(index, 1) & 0x7FF):
-                raise SdoAbortedError(_INVALID)
-            if valid_new and not self._get(index + 0x200, 0):
-                raise SdoAbortedError(_INVALID)  # nothing mapped
-        elif sub == 2:
-            if 240 < value < 254:
-                raise SdoAbortedError(_INVALID)  # reserved, or RTR-only (not supported)
-        elif sub == 3 and self._valid(index):
-            raise SdoAbortedError(_INVALID)  # the inhibit time changes only while invalid
-
-    def _mappable_bits(self, entry: int, receive: bool) -> int:
-        index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-        try:
-            var = self._entry(index, sub)
-        except KeyError:
-            raise SdoAbortedError(0x06020000) from None
-        usable = var.writable if receive else var.readable
-        if not var.pdo_mappable or not usable or bits != len(var):
-            raise SdoAbortedError(_NOT_MAPPABLE)
-        return bits
-
-    def _valid(self, comm_index: int) -> bool:
-        return not self._get(comm_index, 1) & _PDO_INVALID
-
-    def _reload_pdos(self) -> None:
-        """Read the PDO parameters anew (python canopen's maps, from the drive's own
-        object dictionary), subscribing the valid RPDOs under their COB-IDs."""
-        self._pdo_dirty = False
-        for can_id, cb in self._subscribed:
-            with contextlib.suppress(KeyError, ValueError):
-                self.network.unsubscribe(can_id, cb)
-        self._subscribed = []
-        for maps in (self._rpdos, self._tpdos):
-            for m in maps.values():
-                m.read(from_od=False)
-                if m.enabled and m.cob_id is not None:
-                    self._subscribed.append((m.cob_id, m.on_message))
-        # python canopen subscribed the TPDOs' COB-IDs too; a drive does not listen there
-        for m in self._tpdos.values():
-            if m.enabled and m.cob_id is not None:
-                with contextlib.suppress(KeyError, ValueError):
-                    self.network.unsubscribe(m.cob_id, m.on_message)
-        self._subscribed = [(c, cb) for c, cb in self._subscribed if not self._is_tpdo(cb)]
-        self._rpdo_pending.clear()
-        if self.powered and self.node.nmt.state == _NMT_OPERATIONAL:
-            self._start_pdos()
-
-    def _is_tpdo(self, cb: Callable[..., None]) -> bool:
-        return any(cb == m.on_message for m in self._tpdos.values())
-
-    def _start_pdos(self) -> None:
-        """Operational: the TPDOs' event timers start now."""
-        self._tpdo = {}
-        for num, m in self._tpdos.items():
-            book = _Tpdo()
-            if m.enabled and m.trans_type is not None and m.trans_type >= 254 and m.event_timer:
-                book.next_due = self._now + m.event_timer / 1000.0
-            book.last_status = self.statusword
-            self._tpdo[num] = book
-
-    def _tpdo_data(self, m: PdoMap) -> bytes:
-        for var in m.map:
-            var.set_data(self.node.get_data(var.index, var.subindex))
-        return bytes(m.data)
-
-    def _send_tpdo(self, m: PdoMap, book: _Tpdo, now: float, status: int) -> None:
-        book.last_data = self._tpdo_data(m)
-        book.last_status = status
-        book.last_sent = now
-        m.transmit()
 
     # ------------------------------------------------------------ helpers
 
-    def _entry(self, index: int, sub: int) -> ODVariable:
-        obj = self.node.object_dictionary[index]
-        if isinstance(obj, ODRecord | ODArray):
-            obj = obj[sub]
-        assert isinstance(obj, ODVariable)
-        return obj
-
     def _get(self, index: int, sub: int = 0) -> int:
         """An object's current value (read as python canopen's SDO server reads it)."""
-        value = self._entry(index, sub).decode_raw(self.node.get_data(index, sub))
-        assert isinstance(value, int)
-        return value
+        return od_get(self.node, index, sub)
 
     def _store(self, index: int, sub: int, value: int) -> None:
-        self.node.data_store.setdefault(index, {})[sub] = self._entry(index, sub).encode_raw(value)
-
-
-def _maps(maps: PdoMaps | None) -> PdoMaps:
-    assert maps is not None  # python canopen builds them from the object dictionary
-    return maps
+        od_store(self.node, index, sub, value)
 
 
 def _wrap32(v: int) -> int:

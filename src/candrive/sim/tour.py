@@ -328,53 +328,11 @@ async def run_realtime(
     d_task = asyncio.create_task(daemon.run(), name="daemon")
     sim_run = node.run_async(stop_sim) if hasattr(node, "run_async") else node.run(stop_sim)
     s_task = asyncio.create_task(sim_run, name="sim")
-    odo_path: list[tuple[float, float, float]] = []
-
-    async def wait(seconds: float) -> bool:
-        """Sleep, or return True at once on an interrupt (or if the daemon ended)."""
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(interrupt.wait(), seconds)
-        if record is not None:
-            record.drain(host)
-        return interrupt.is_set() or d_task.done()
-
-    async def started() -> bool:
-        """The daemon's drives ready (drives that are devices are brought up first), or
-        an interrupt: True."""
-        if await wait(0.3):
-            return True
-        while True:
-            core = daemon.core
-            if core is not None and not core.warnings(time.monotonic()) & Warn.DRIVE_NOT_READY:
-                return False
-            if await wait(0.05):
-                return True
-
+    live = _Live(daemon, node, host, tour, record, interrupt, d_task)
     try:
-        if not await started():
+        if not await live.started():
             for g in goals:
-                core = daemon.core
-                assert core is not None
-                frames, out = tour.send(g, time.monotonic(), core.goals_reached)
-                if out is None:
-                    for f in frames:
-                        host.send(to_message(f))
-                    if record is not None:
-                        record.sent(time.time(), frames)
-                        record.goal(time.time(), g)
-                    while out is None:
-                        if await wait(0.05):
-                            break
-                        odo_path.append(tuple(core.pose))  # type: ignore[arg-type]
-                        _live(core.state.name, core.pose, node.plant.pose, g)
-                        now = time.monotonic()
-                        out = tour.tracker.observe(DriveStatus.of_core(core, now))
-                        if out is None and now >= tour.tracker.deadline:
-                            out = tour.tracker.give_up(now)
-                if out is None:  # interrupted
-                    break
-                tour.record(g, out, core.pose, node.plant.pose)
-                if not out.reached:
+                if not await live.goal(g):
                     break
         tour.interrupted = interrupt.is_set()
         if sys.stderr.isatty():
@@ -382,7 +340,7 @@ async def run_realtime(
         core = daemon.core
         assert core is not None
         tour.finish(core.pose, node.plant.pose)
-        return tour, core.pose, node.plant.pose, list(node.path), odo_path
+        return tour, core.pose, node.plant.pose, list(node.path), live.odo_path
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -398,6 +356,76 @@ async def run_realtime(
                 if record is not None:
                     record.drain(host)
                 host.shutdown()
+
+
+class _Live:
+    """The host's side of :func:`run_realtime`: it waits for the drives, sends each goal
+    and follows it on the daemon's state, and shows the live line."""
+
+    def __init__(
+        self,
+        daemon: Daemon,
+        node: Any,
+        host: can.BusABC,
+        tour: Tour,
+        record: Any,
+        interrupt: asyncio.Event,
+        d_task: asyncio.Task[Any],
+    ) -> None:
+        self.daemon = daemon
+        self.node = node
+        self.host = host
+        self.tour = tour
+        self.record = record
+        self.interrupt = interrupt
+        self.d_task = d_task
+        self.odo_path: list[tuple[float, float, float]] = []
+
+    async def wait(self, seconds: float) -> bool:
+        """Sleep, or return True at once on an interrupt (or if the daemon ended)."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self.interrupt.wait(), seconds)
+        if self.record is not None:
+            self.record.drain(self.host)
+        return self.interrupt.is_set() or self.d_task.done()
+
+    async def started(self) -> bool:
+        """The daemon's drives ready (drives that are devices are brought up first), or
+        an interrupt: True."""
+        if await self.wait(0.3):
+            return True
+        while True:
+            core = self.daemon.core
+            if core is not None and not core.warnings(time.monotonic()) & Warn.DRIVE_NOT_READY:
+                return False
+            if await self.wait(0.05):
+                return True
+
+    async def goal(self, g: tuple[float, float, float]) -> bool:
+        """Drive to ``g`` and record its outcome; False when the tour ends there (the
+        goal not reached, or an interrupt)."""
+        core = self.daemon.core
+        assert core is not None
+        tour, record = self.tour, self.record
+        frames, out = tour.send(g, time.monotonic(), core.goals_reached)
+        if out is None:
+            for f in frames:
+                self.host.send(to_message(f))
+            if record is not None:
+                record.sent(time.time(), frames)
+                record.goal(time.time(), g)
+            while out is None:
+                if await self.wait(0.05):
+                    return False  # interrupted
+                p = core.pose
+                self.odo_path.append((p.x, p.y, p.theta))
+                _live(core.state.name, core.pose, self.node.plant.pose, g)
+                now = time.monotonic()
+                out = tour.tracker.observe(DriveStatus.of_core(core, now))
+                if out is None and now >= tour.tracker.deadline:
+                    out = tour.tracker.give_up(now)
+        tour.record(g, out, core.pose, self.node.plant.pose)
+        return out.reached
 
 
 def plot(
