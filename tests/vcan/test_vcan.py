@@ -115,6 +115,27 @@ def fed_frames(counts: dict[str, int]) -> int:
     return sum(counts.get(c, 0) for c in FEEDBACK_CLASSES)
 
 
+def out_of_order(frames: list[tuple[float, int, bytes]], messages: list[set[int]]) -> int:
+    """Feedback frames of two messages (each a set of IDs) whose timestamps in a candump
+    log are out of order, as docs/protocol.md's ``non_monotonic`` judges two messages:
+    not later than its own message's last accepted frame, or earlier than the other's.
+    On a loaded guest two senders' frames can be stamped in one order and queued in the
+    other; a bus's controller stamps them in bus order."""
+    last: list[int | None] = [None, None]
+    n = 0
+    for t_s, ident, _ in frames:
+        k = next((i for i, ids in enumerate(messages) if ident in ids), None)
+        if k is None:
+            continue
+        t = round(t_s * 1e6)
+        own, other = last[k], last[1 - k]
+        if (own is not None and t <= own) or (other is not None and t < other):
+            n += 1
+            continue
+        last[k] = t
+    return n
+
+
 def arrival_error(daemon: Daemon) -> tuple[float, float]:
     """The distance (m) and heading error (rad) from the goal at which the daemon
     decided it had arrived, from its "arrived at" line (the first one)."""
@@ -783,7 +804,11 @@ def test_the_j1939_wheel_loader_drives_to_a_goal_on_vcan0(
     assert fed_frames(counts) == n_fb == sim.sent() + 1, (counts, sim.sent())
     for cls in FEEDBACK_CLASSES:
         assert counts.get(cls, 0) == res["frames"][cls], (cls, counts, res["frames"])
-    assert counts["feedback"] == n_fb, counts  # none rejected
+    # none rejected but the frames the log itself shows out of order (a loaded guest's
+    # stamps, see out_of_order); a glitch none
+    late = out_of_order(frames, [{CCVS1_ID, prio7}, {ARTICULATION_ID}])
+    assert counts.get("non_monotonic", 0) == late and counts.get("glitch", 0) == 0, (late, counts)
+    assert counts["feedback"] == n_fb - late, counts
     assert counts["command_input"] == 1 and counts["received"] == n_fb + 1, counts
     assert "unknown_id" not in counts and counts["kernel_dropped"] == 0, counts
     assert res["frames"]["unknown_id"] == 1, res["frames"]
