@@ -227,26 +227,38 @@ def test_the_readme_tour_as_a_new_user_runs_it(tmp_path: Path) -> None:
         assert daemon.stop() == 0, daemon.output()  # first: a stopped sim is stale feedback
         assert sim.stop() == 0, sim.output()
         dump.stop(signal.SIGINT)
-    # judged by what the run measured: the feedback's longest pause on the bus (kernel
-    # timestamps).  Where the guest never paused it past control.feedback_timeout_s
-    # (0.2 s), no STALE_FEEDBACK; where it did (an emulated guest beside a CPU load),
-    # the daemon may say so, and the user's CLEAR_FAULT and goal again arrive
+    # judged by what the run measured: the longest pause on the bus (kernel timestamps)
+    # of the feedback, and of the daemon's own commands, one every tick.  Where the guest
+    # paused neither past control.feedback_timeout_s (0.2 s), no STALE_FEEDBACK; where
+    # it paused the sim's feedback, or the daemon between reading the socket and its
+    # tick, by that much (an emulated guest beside a CPU load), the daemon may say so,
+    # and the user's CLEAR_FAULT and goal again arrive
     frames = dump.frames()
-    pause = max(
-        (b - a
-         for fid in wire.feedback_ids
-         for a, b in itertools.pairwise([t for t, i, _ in frames if i == fid])),
-        default=0.0,
-    )  # fmt: skip
+
+    def longest_pause(ids: set[int]) -> float:
+        return max(
+            (b - a
+             for fid in ids
+             for a, b in itertools.pairwise([t for t, i, _ in frames if i == fid])),
+            default=0.0,
+        )  # fmt: skip
+
+    pause = longest_pause(set(wire.feedback_ids))
+    cmd_pause = longest_pause({wire.cmd_id})
+    # the daemon stalled past the timeout, less the age its last frame may have had (one
+    # feedback cycle, 10 ms)
+    paused = pause > 0.2 or cmd_pause > 0.2 - 0.01
     said_stale = "STALE_FEEDBACK" in daemon.output() or "feedback stale" in daemon.output()
     print(
         f"readme tour: goal --wait exit {[w.returncode for w in tries]} after {took:.1f} s; "
-        f"the feedback's longest pause on the bus {pause * 1e3:.0f} ms"
+        f"the longest pause on the bus of the feedback {pause * 1e3:.0f} ms, of the "
+        f"commands {cmd_pause * 1e3:.0f} ms"
     )
     assert tries[-1].returncode == 0, (tries[-1].stdout, tries[-1].stderr, daemon.output())
     assert cleared.returncode == 0, cleared.stderr
-    assert pause > 0.2 or not said_stale, (pause, daemon.output())
-    assert len(tries) == 1 or pause > 0.2, [w.stdout for w in tries]
+    stale_lines = [ln for ln in daemon.output().splitlines() if "stale" in ln.lower()]
+    assert paused or not said_stale, (pause, cmd_pause, stale_lines)
+    assert len(tries) == 1 or paused, [w.stdout for w in tries]
     dist, dth = arrival_error(daemon)
     assert dist <= 0.01 and dth <= 0.01
 
