@@ -285,6 +285,30 @@ def test_a_stop_sequence_that_cannot_be_formed_still_sends_the_zero_command(
     assert "stop sequence not formed: the zero command instead" in caplog.text
 
 
+@pytest.mark.slow
+def test_the_stop_is_bounded_at_the_slowest_command_rate(tmp_path: Path) -> None:
+    """Issue 29, item 6: the stop's zero commands are one period apart, but never more
+    than ``STOP_GAP_MAX_S``.  At the slowest rate ``check`` accepts (1 Hz) the stop ends
+    in a fraction of a second, not after two periods (at 1e-300 Hz it never ended).
+    Without the bound its two waits of one period each alone take 2 s."""
+    cfg = daemon_config(tmp_path, command_rate_hz=1.0)
+    took: list[float] = []
+
+    async def body() -> None:
+        async with running(cfg) as (daemon, _node, host):
+            assert await wait_for(lambda: bool(host.frames(0x200)), 10)
+            t0 = time.monotonic()
+            daemon.request_stop()
+            assert await wait_for(lambda: daemon.port.bus is None, 10)
+            took.append(time.monotonic() - t0)
+            assert daemon.totals.zero_at_stop >= 3
+            assert_totals_add_up(daemon)
+
+    arun(body())
+    assert dmod.STOP_GAP_MAX_S < 0.5
+    assert took[0] < 2.0 - 0.1, took
+
+
 def assert_totals_add_up(daemon: Any) -> None:
     """The stop's totals: every frame the ticks formed was sent, not sent, lost with
     the bus, withheld at the stop or still queued ("built 217 … not sent 695" did not

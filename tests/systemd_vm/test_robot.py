@@ -707,8 +707,11 @@ def test_12_cia402_drives_on_can1_stop_by_themselves_when_the_daemon_is_killed(
     data["can"].update(channel="can0", dbc=str(INSTALLED / "dbc" / "candrive-canopen-host.dbc"))
     data["drive"]["eds"] = str(INSTALLED / "eds" / "cia402-wheel.eds")
     data["control"]["feedback_timeout_s"] = 1.0  # (the emulated guest, as above)
-    # a stalled guest (TCG beside a CPU load) outlasts the shipped 0.3 s: 1 s, as on vcan0
-    data["drive"].update(heartbeat_timeout_s=1.0, master_timeout_s=1.0)
+    # a stalled guest (TCG beside a CPU load) outlasts the shipped 0.3 s: 1 s, as on vcan0;
+    # and its starved drives answered one SDO of each bring-up later than the shipped
+    # 0.5 s on every try for 3 minutes (a real drive answers in milliseconds): 2 s, as on
+    # vcan0
+    data["drive"].update(heartbeat_timeout_s=1.0, master_timeout_s=1.0, sdo_timeout_s=2.0)
     tmp = Path("/tmp/candrive-systemd-vm")
     CONFIG.write_text(yaml.safe_dump(data, sort_keys=False))
     sim_cfg = tmp / "drives.yaml"

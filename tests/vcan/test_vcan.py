@@ -923,11 +923,13 @@ def test_cia402_drives_on_vcan0_bring_up_drive_replay_and_stop_by_themselves(
     stops them (EMCY 0x8130, Quick stop active) within drive.master_timeout_s."""
     require_vcan()
     # the emulated guest (TCG, beside a CPU load) can stall for longer than the shipped
-    # 0.3 s heartbeat and master timeouts: 1 s here, as for the feedback timeout
+    # 0.3 s heartbeat and master timeouts: 1 s here, as for the feedback timeout; and the
+    # simulated drives, starved there, answer an SDO later than the shipped 0.5 s (a real
+    # drive answers in milliseconds): 2 s
     cfg = shipped_vcan_config(
         tmp_path,
         "diffdrive-cia402",
-        drive={"heartbeat_timeout_s": 1.0, "master_timeout_s": 1.0},
+        drive={"heartbeat_timeout_s": 1.0, "master_timeout_s": 1.0, "sdo_timeout_s": 2.0},
     )
     wire = Wire(cfg)
     dump = Candump(tmp_path)
