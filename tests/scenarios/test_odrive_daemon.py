@@ -149,6 +149,10 @@ def test_an_over_current_mid_drive_is_a_fault_cleared_and_the_goal_reached(
             assert await wait_for(lambda: core.goals_reached == 1, 30)
             p = core.pose
             assert abs(p.x - 1.5) < 0.011 and abs(p.y) < 0.011
+            # the wheels lag the zero command (the plant's time constant): stop at rest,
+            # so that no frame after the daemon's last one moves the pose replay ends at
+            plant = node.plant
+            assert await wait_for(lambda: abs(plant.wl) + abs(plant.wr) < 1e-6, 5)
             t_stop = time.monotonic()
             daemon.request_stop()
             await asyncio.sleep(0.3)
@@ -162,9 +166,9 @@ def test_an_over_current_mid_drive_is_a_fault_cleared_and_the_goal_reached(
                 assert len(after) >= 3 and all(velocity(m) == 0 for _, m in after)
                 (t_idle,) = [t for t, m in host.frames(state_id, t_stop) if bytes(m.data) == idle]
                 assert t_idle >= after[2][0] and node.axes[wheel].state == 1
-            pose = (p.x, p.y, p.theta)
         write_log(host, tmp_path / "odrive.log")
-        return pose
+        end = core.pose  # the daemon's pose at its stop, every frame it read in it
+        return end.x, end.y, end.theta
 
     with caplog.at_level(logging.INFO, logger="candrive"):
         x, y, theta = arun(body())
