@@ -130,6 +130,7 @@ async def _vanish(port: int) -> None:
     ws.transport.abort()
 
 
+@pytest.mark.slow
 def test_bridge_serves_a_driving_robot_and_survives_bad_clients(tmp_path: Path) -> None:
     port = free_port()
     proc = _rig(tmp_path, "--port", str(port))
@@ -185,6 +186,7 @@ def test_bridge_serves_a_driving_robot_and_survives_bad_clients(tmp_path: Path) 
     assert path[0]["x"] == pytest.approx(0.0, abs=1e-3)  # the path grew from the start
 
 
+@pytest.mark.slow
 def test_clients_without_the_subprotocol_are_refused(tmp_path: Path) -> None:
     port = free_port()
     proc = _rig(tmp_path, "--port", str(port))

@@ -257,6 +257,7 @@ def test_fit_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 
 
 # ---------------------------------------------------------------------- refusals
+@pytest.mark.slow
 def test_a_refused_fit_exits_65_says_why_and_writes_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -378,6 +379,7 @@ def test_umbmark_with_no_error_says_so(tmp_path: Path, capsys: pytest.CaptureFix
     assert "no systematic error measured" in out and "0.0×" not in out
 
 
+@pytest.mark.slow
 def test_umbmark_sim_shows_its_progress(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     cfg = config_copy(tmp_path)
     argv = ["calibrate", "umbmark", "--config", str(cfg), "--sim", "--runs", "1", "--side", "1"]

@@ -115,6 +115,7 @@ def test_a_bad_errors_file_is_a_data_error(tmp_path: Path, content: bytes, needl
         read_errors(p)
 
 
+@pytest.mark.slow
 def test_a_long_errors_file_is_read_in_constant_memory(tmp_path: Path) -> None:
     p = tmp_path / "many.csv"
     with p.open("w") as f:

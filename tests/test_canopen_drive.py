@@ -721,6 +721,7 @@ def test_warning_sets_bit_7_and_its_emcy(rig_of: Callable[..., Rig]) -> None:
     assert r.drive().state is State.OPERATION_ENABLED
 
 
+@pytest.mark.slow
 def test_heartbeat_stop_and_hang(rig_of: Callable[..., Rig]) -> None:
     r = rig_of(DriveSpec("left", 1), DriveSpec("right", 2))
     for w in ("left", "right"):

@@ -55,6 +55,7 @@ def true_bound(kind: str, goals: list[dict]) -> float:
     return 0.6 * 4 * 0.75 * len(goals) * 0.1 * d + 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kind", "args"),
     [
@@ -198,6 +199,7 @@ def test_unreached_goal_exits_1(
     assert rc == 1 and data["goals"][0]["reached"] is False
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "says"),
     [
@@ -271,6 +273,7 @@ def test_the_fault_that_ended_a_goal_is_named_in_the_table_and_json(
     assert rc == 1 and goal["fault"] is None and "NO: not in 0.5 s" in captured.err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--fast", "--realtime"])
 def test_one_command_message_per_wheel_drives_the_simulated_robot(mode: str) -> None:
     """tests/data/exotic.yaml (README's bring-up example: one command message per

@@ -67,6 +67,7 @@ def test_nmt_and_heartbeat_frames() -> None:
     assert COMMAND_TO_STATE[co.NmtCommand.START] == co.NmtState.OPERATIONAL
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("size", "value", "signed"),
     [(1, 3, False), (2, 100, False), (4, 0x7F0001, False), (2, -5, True)],

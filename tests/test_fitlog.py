@@ -51,6 +51,7 @@ def test_a_ten_minute_drive_gives_steps_and_separation_within_0_05_percent() -> 
     assert abs(f.time_offset_s) < 1e-3
 
 
+@pytest.mark.slow
 def test_a_ten_minute_articulated_drive_gives_the_speed_scale_and_the_lengths() -> None:
     """The speed scale within 0.01 %; the lengths within 0.5 %: at 50 Hz feedback the
     lengths that make the daemon's zero-order-hold odometry closest to the truth are
@@ -78,6 +79,7 @@ def test_a_truth_that_starts_late_and_ends_early_fits_on_the_overlap(tmp_path: P
     assert all(abs(e) < 0.05 for e in err.values()), err
 
 
+@pytest.mark.slow
 def test_the_clock_offset_between_the_truth_and_the_log_is_fitted(tmp_path: Path) -> None:
     cfg, log, truth = ten_minute_drive("differential")
     header, rows = truth_rows(truth)
@@ -121,6 +123,7 @@ def test_a_mirrored_truth_is_refused_with_its_reasons(tmp_path: Path) -> None:
         assert lo <= f.fitted[k] <= hi and f.fitted[k] > 0
 
 
+@pytest.mark.slow
 def test_a_truth_on_another_time_base_is_refused(tmp_path: Path) -> None:
     cfg, log, truth = ten_minute_drive("differential")
     header, rows = truth_rows(truth)

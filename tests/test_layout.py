@@ -157,6 +157,7 @@ def fd_message(draw: st.DrawFn) -> Any:
     return Message(0x123, "FD", length, sigs, is_fd=True, strict=False)
 
 
+@pytest.mark.slow
 @settings(max_examples=300)
 @given(fd_message(), st.data())
 def test_fd_payloads_decode_as_cantools_one_by_one_and_in_arrays(m: Any, data: Any) -> None:

@@ -87,6 +87,7 @@ def test_poses_equal_the_csv_rows(replayed: tuple[Path, Path]) -> None:
         assert q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_times_are_monotonic_per_channel_and_in_log_time_order(
     replayed: tuple[Path, Path],
 ) -> None:
@@ -127,6 +128,7 @@ def test_the_path_is_a_line_strip_ending_at_the_last_pose(replayed: tuple[Path, 
     assert 590 <= len(tfs) <= 601  # 10 Hz over 60 s
 
 
+@pytest.mark.slow
 def test_fast_and_reference_paths_write_the_same_messages(
     replayed: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -209,6 +211,7 @@ def test_device_events_are_logged_with_their_level(tmp_path: Path) -> None:
     assert all(m["name"] == "device" for _, m in logs)
 
 
+@pytest.mark.slow
 def test_demo_mcap_holds_truth_goals_commands_and_state_names(tmp_path: Path) -> None:
     out = tmp_path / "demo.mcap"
     assert main(["demo", "--fast", "--mcap", str(out)]) == 0
@@ -299,6 +302,7 @@ def test_mcap_in_a_missing_directory_is_refused_before_the_work(
     assert "--mcap: no such directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_shipped_layout_shows_channels_the_files_have(tmp_path: Path) -> None:
     layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
     out = tmp_path / "demo.mcap"
@@ -325,6 +329,7 @@ def test_the_shipped_layout_shows_channels_the_files_have(tmp_path: Path) -> Non
     assert next(v for k, v in cfg.items() if k.startswith("RosOut!"))["topicToRender"] == "/log"
 
 
+@pytest.mark.slow
 def test_realtime_demo_mcap_ends_at_the_daemons_pose(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

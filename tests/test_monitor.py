@@ -258,6 +258,7 @@ def test_the_j1939_node_lines_follow_the_claim_and_show_the_dm1() -> None:
         assert view.line(now).endswith(" address=0x82 dm1=TCU(0x03):red:127/3,177/0")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_ends_the_monitor_at_once(sig: signal.Signals) -> None:
     """SIGINT (Ctrl-C) or SIGTERM ends `monitor --plain` within a second, exit 0: the

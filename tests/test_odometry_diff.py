@@ -526,6 +526,7 @@ def split_stream(draw: st.DrawFn) -> list[tuple[int, int, int]]:
     return out
 
 
+@pytest.mark.slow
 @settings(max_examples=120)
 @given(split_stream(), st.lists(st.integers(1, 300), min_size=1, max_size=6))
 def test_split_batch_gates_as_frame_by_frame(

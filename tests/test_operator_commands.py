@@ -151,6 +151,7 @@ def test_bad_config_is_78_and_missing_bus_is_1(
     assert "unavailable" in err and "[Errno" not in err, err
 
 
+@pytest.mark.slow
 def test_goal_wait_without_a_daemon_says_so_on_stderr(
     capsys: pytest.CaptureFixture[str],
 ) -> None:

@@ -567,6 +567,7 @@ def test_json_keys(capsys: pytest.CaptureFixture[str]) -> None:
     assert j["interval_p50_s"] == pytest.approx(0.01)
 
 
+@pytest.mark.slow
 def test_plot_writes_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png = tmp_path / "t.png"
     rc = main(
@@ -691,6 +692,7 @@ def test_replay_never_touches_the_state_file(
     assert state.read_text() == "not json at all"
 
 
+@pytest.mark.slow
 @settings(max_examples=300)
 @given(
     st.lists(
@@ -711,6 +713,7 @@ def test_csv_rows_equal_repr(rows: list[tuple[int, float, float, float]]) -> Non
     assert replay_mod.csv_rows(t, *cols) == want
 
 
+@pytest.mark.slow
 def test_csv_rows_equal_repr_in_bulk() -> None:
     rng = np.random.default_rng(3)
     n = 200_000
@@ -731,6 +734,7 @@ def test_csv_rows_without_orjson(monkeypatch: pytest.MonkeyPatch) -> None:
     assert replay_mod.csv_rows(*t) == "1.5,-0.0\n2e-05,1e+16\n"
 
 
+@pytest.mark.slow
 def test_the_wrong_config_says_which_ids_the_logs_held(tmp_path: Path) -> None:
     """The articulated log replayed with the differential config: nothing to integrate,
     and a hint naming the feedback expected and the IDs seen most, on both paths."""
@@ -827,6 +831,7 @@ def fd_robot_lines(incs: list[tuple[int, int]], start: int, seed: int) -> tuple[
     return lines, want
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_fd_robot_replay_equals_the_mpmath_reference(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, seed: int, monkeypatch: pytest.MonkeyPatch

@@ -192,6 +192,7 @@ def test_the_cache_keeps_the_newest_entries(cache_home: Path) -> None:
     assert "roles-0000.json" not in left and "roles-0068.json" in left
 
 
+@pytest.mark.slow
 def test_a_cached_replay_imports_neither_cantools_nor_python_can_nor_yaml(
     tmp_path: Path,
 ) -> None:

@@ -46,6 +46,7 @@ def test_the_role_map_is_plain_frozen_data() -> None:
         rm.node = "OTHER"  # type: ignore[misc]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["diffdrive.dbc", "articulated.dbc"])
 def test_cantools_dump_is_clean(name: str) -> None:
     import subprocess

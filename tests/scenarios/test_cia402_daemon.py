@@ -47,6 +47,7 @@ def replay_json(cfg_path: Path, log: Path, capsys: pytest.CaptureFixture[str]) -
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_bringup_then_a_goal_and_replay_reproduces_the_pose_and_lists_the_events(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
 ) -> None:
