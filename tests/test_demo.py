@@ -6,6 +6,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -275,12 +276,22 @@ def test_the_fault_that_ended_a_goal_is_named_in_the_table_and_json(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--fast", "--realtime"])
-def test_one_command_message_per_wheel_drives_the_simulated_robot(mode: str) -> None:
+def test_one_command_message_per_wheel_drives_the_simulated_robot(
+    mode: str, tmp_path: Path
+) -> None:
     """tests/data/exotic.yaml (README's bring-up example: one command message per
     wheel, ODrive-style) passed check but never moved in the demo: the plant applied a
-    command only when both wheel speeds were in one frame.  Each wheel holds its own."""
+    command only when both wheel speeds were in one frame.  Each wheel holds its own.
+    (Its copy here has a feedback timeout a starved machine can keep, as above.)"""
+    import yaml
+
+    conf = yaml.safe_load((ROOT / "tests" / "data" / "exotic.yaml").read_text())
+    conf["control"]["feedback_timeout_s"] = 1.0
+    cfg = tmp_path / "exotic.yaml"
+    cfg.write_text(yaml.safe_dump(conf, sort_keys=False))
+    shutil.copy(ROOT / "tests" / "data" / "exotic.dbc", tmp_path / "exotic.dbc")
     rc, data, out = demo(
-        mode, "--json", "--config", str(ROOT / "tests" / "data" / "exotic.yaml"),
+        mode, "--json", "--config", str(cfg),
         "--goal", "0.5,0,0", "--goal", "0.5,0.5,90", "--deg",
     )  # fmt: skip
     assert rc == 0, out
@@ -304,8 +315,12 @@ def test_ctrl_c_stops_the_tour_prints_the_table_and_exits_130(tmp_path: Path) ->
     import threading
     import time
 
+    # a feedback timeout a starved machine can keep: a STALE_FEEDBACK would end the
+    # goal before the signal (as in test_demo_realtime)
+    cfg = write_config(tmp_path, edit={"control.feedback_timeout_s": 1.0})
+    argv = ["demo", "-v", "--realtime", "--config", str(cfg), "--goal", "20,0,0"]
     p = subprocess.Popen(
-        [sys.executable, "-m", "candrive", "demo", "-v", "--realtime", "--goal", "20,0,0"],
+        [sys.executable, "-m", "candrive", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -15,7 +15,7 @@ import pytest
 from candrive.cli import main
 from candrive.logs.replay import iter_rows_csv
 from candrive.robot import load_config, load_robot
-from tests.conftest import ROOT
+from tests.conftest import ROOT, write_config
 from tests.logsynth import T0_US, Line, enc_frame, write_log
 
 mcap_reader = pytest.importorskip("mcap.reader")
@@ -334,7 +334,12 @@ def test_realtime_demo_mcap_ends_at_the_daemons_pose(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "rt.mcap"
-    assert main(["demo", "--goal", "0.3,0,0", "--json", "--mcap", str(out)]) == 0
+    # the shipped config, with a feedback timeout a starved machine can keep (the plant
+    # and the daemon share one process here; a loaded run stalled it past the default
+    # 0.3 s at the goal's start: STALE_FEEDBACK, exit 1; staleness is tested elsewhere)
+    cfg = write_config(tmp_path, edit={"control.feedback_timeout_s": 1.0})
+    args = ["demo", "--config", str(cfg), "--goal", "0.3,0,0", "--json", "--mcap", str(out)]
+    assert main(args) == 0
     final = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["final_pose"]
     _, msgs = read(out)
     end = [m for tp, _, m in msgs if tp == "/pose"][-1]["pose"]["position"]
