@@ -181,8 +181,14 @@ def test_bridge_serves_a_driving_robot_and_survives_bad_clients(tmp_path: Path) 
     q = last["orientation"]
     assert 2 * math.atan2(q["z"], q["w"]) == pytest.approx(th, abs=2e-4)
     assert (x, y) == pytest.approx((0.5, 0.2), abs=0.02)
-    path = v.got["/path"][-1][1]["entities"][0]["lines"][0]["points"]
-    assert (path[-1]["x"], path[-1]["y"]) == pytest.approx((x, y), abs=2e-3)
+    # the last path ends at the position of its own time: a path is written at most
+    # every 0.5 s of the updates' time, and the robot may have crept on since (a loaded
+    # run saw 2 mm between the last path and the last pose)
+    t_path, scene = v.got["/path"][-1]
+    path = scene["entities"][0]["lines"][0]["points"]
+    at = [m for t, m in poses if t <= t_path][-1]["pose"]["position"]
+    assert (path[-1]["x"], path[-1]["y"]) == pytest.approx((at["x"], at["y"]), abs=2e-3)
+    assert (path[-1]["x"], path[-1]["y"]) == pytest.approx((x, y), abs=0.01)
     assert path[0]["x"] == pytest.approx(0.0, abs=1e-3)  # the path grew from the start
 
 
