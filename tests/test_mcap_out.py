@@ -334,9 +334,10 @@ def test_realtime_demo_mcap_ends_at_the_daemons_pose(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "rt.mcap"
-    # the shipped config, with a feedback timeout a starved machine can keep (the plant
-    # and the daemon share one process here; a loaded run stalled it past the default
-    # 0.3 s at the goal's start: STALE_FEEDBACK, exit 1; staleness is tested elsewhere)
+    # the shipped config, with a feedback timeout a starved machine can keep: the plant
+    # and the daemon share one process here, and a loaded run stalled it past the
+    # derived 0.2 s at the goal's start (STALE_FEEDBACK, exit 1).  Staleness has its
+    # own tests.
     cfg = write_config(tmp_path, edit={"control.feedback_timeout_s": 1.0})
     args = ["demo", "--config", str(cfg), "--goal", "0.3,0,0", "--json", "--mcap", str(out)]
     assert main(args) == 0
