@@ -117,23 +117,26 @@ def write_config(
 ) -> Path:
     """A copy of a shipped config in ``tmp`` (with its DBC), with dotted-key edits;
     ``kind`` ``cia402`` / ``odrive``: the differential robot with CiA 402 drives / ODrive
-    axes.
+    axes; ``exotic``: tests/data/exotic.yaml (README's bring-up example).
 
     An edit value of ``DELETE`` removes the key.
     """
     import yaml
 
-    name, dbc_name = {
-        "differential": ("diffdrive", "diffdrive"),
-        "articulated": ("articulated", "articulated"),
-        "cia402": ("diffdrive-cia402", "candrive-canopen-host"),  # CiA 402 wheel drives
-        "odrive": ("diffdrive-odrive", "candrive-host"),  # ODrive axes
+    src, dbc_src = {
+        "differential": (ROOT / "config" / "diffdrive.yaml", ROOT / "dbc" / "diffdrive.dbc"),
+        "articulated": (ROOT / "config" / "articulated.yaml", ROOT / "dbc" / "articulated.dbc"),
+        # CiA 402 wheel drives
+        "cia402": (
+            ROOT / "config" / "diffdrive-cia402.yaml",
+            ROOT / "dbc" / "candrive-canopen-host.dbc",
+        ),
+        # ODrive axes
+        "odrive": (ROOT / "config" / "diffdrive-odrive.yaml", ROOT / "dbc" / "candrive-host.dbc"),
+        "exotic": (ROOT / "tests" / "data" / "exotic.yaml", ROOT / "tests" / "data" / "exotic.dbc"),
     }[kind]
-    src = ROOT / "config" / f"{name}.yaml"
-    dbc = tmp / f"{dbc_name}.dbc"
-    dbc.write_text(
-        dbc_text if dbc_text is not None else (ROOT / "dbc" / f"{dbc_name}.dbc").read_text()
-    )
+    dbc = tmp / dbc_src.name
+    dbc.write_text(dbc_text if dbc_text is not None else dbc_src.read_text())
     cfg_path = tmp / "robot.yaml"
     if raw_yaml is not None:
         cfg_path.write_text(raw_yaml)

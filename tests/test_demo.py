@@ -6,7 +6,6 @@ import itertools
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -283,13 +282,7 @@ def test_one_command_message_per_wheel_drives_the_simulated_robot(
     wheel, ODrive-style) passed check but never moved in the demo: the plant applied a
     command only when both wheel speeds were in one frame.  Each wheel holds its own.
     (Its copy here has a feedback timeout a starved machine can keep, as above.)"""
-    import yaml
-
-    conf = yaml.safe_load((ROOT / "tests" / "data" / "exotic.yaml").read_text())
-    conf["control"]["feedback_timeout_s"] = 1.0
-    cfg = tmp_path / "exotic.yaml"
-    cfg.write_text(yaml.safe_dump(conf, sort_keys=False))
-    shutil.copy(ROOT / "tests" / "data" / "exotic.dbc", tmp_path / "exotic.dbc")
+    cfg = write_config(tmp_path, "exotic", edit={"control.feedback_timeout_s": 1.0})
     rc, data, out = demo(
         mode, "--json", "--config", str(cfg),
         "--goal", "0.5,0,0", "--goal", "0.5,0.5,90", "--deg",
