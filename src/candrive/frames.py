@@ -127,7 +127,14 @@ class OutFrame(NamedTuple):
     """A frame to send: its ID, payload, ID type and FD flag (as its message in the
     DBC), for an FD frame whether its data phase switches bit rate (BRS), and whether
     it commands motion (a command other than the zero command: the drive core refuses
-    to send such a frame once a stop is requested)."""
+    to send such a frame once a stop is requested).
+
+    ``expires``: the frame is stale once its tick's period is over (a command, a cyclic
+    output: the next tick forms a fresh one), so the send path drops it rather than send
+    it late.  A device's protocol frame (an NMT command, an SDO request, candrive's
+    heartbeat, an ODrive request) does not expire: nothing forms it again, and its loss
+    would cost the protocol's own timeout (a failed bring-up, a drive that thinks
+    candrive is gone), so it goes out late, in order, rather than never."""
 
     arbitration_id: int
     data: bytes
@@ -135,6 +142,7 @@ class OutFrame(NamedTuple):
     is_fd: bool = False
     bitrate_switch: bool = False
     motion: bool = False
+    expires: bool = True
 
 
 class FeedbackSample(NamedTuple):

@@ -322,6 +322,50 @@ def test_a_silent_node_is_retried_and_named(
 
 
 @pytest.mark.slow
+def test_a_stall_after_each_sdo_request_is_formed_still_brings_the_drives_up(
+    tmp_path: Path,
+) -> None:
+    """A loop that stalls for longer than a period after every tick that formed an NMT
+    command or an SDO request (what a starved machine does at random, made
+    deterministic): those frames reach the send task past their deadline.  They do not
+    expire, so they still go out, in order, and both drives come up; the frames of
+    those ticks that do expire (RPDO1, POSE, DRIVE_STATUS) are dropped, not sent late."""
+    cfg = cia402_config(tmp_path)
+    period = 1.0 / cfg.control.command_rate_hz
+
+    async def go() -> tuple[int, int, int, int]:
+        async with running(cfg) as (daemon, _robot, host):
+            assert await wait_for(lambda: daemon.core is not None, 5)
+            core = daemon.core
+            assert core is not None
+            tick = core.tick
+            stalled = {"protocol": 0, "expiring": 0}
+
+            def stalling_tick(now: float) -> list[Any]:
+                frames = tick(now)
+                protocol = [
+                    f for f in frames if f.arbitration_id == 0 or 0x600 < f.arbitration_id < 0x680
+                ]
+                if protocol:
+                    assert not any(f.expires for f in protocol)
+                    stalled["protocol"] += len(protocol)
+                    stalled["expiring"] += sum(1 for f in frames if f.expires)
+                    time.sleep(1.5 * period)  # the loop stalls: all of them are late now
+                return frames
+
+            core.tick = stalling_tick  # type: ignore[method-assign]
+            assert await wait_for(lambda: ready(daemon), BRINGUP_S)
+            core.tick = tick  # type: ignore[method-assign]
+            host.poll()
+            sdo_on_bus = sum(len(host.of(0x600 + n)) for n in (1, 2))
+            return stalled["protocol"], stalled["expiring"], sdo_on_bus, core.counters.send_dropped
+
+    protocol, expiring, sdo_on_bus, dropped = asyncio.run(go())
+    assert protocol > 20 and sdo_on_bus > 20  # every bring-up request was late, and sent
+    assert expiring > 0 and dropped >= expiring  # the stale ones were dropped
+
+
+@pytest.mark.slow
 def test_sigterm_sends_the_stop_sequence_then_the_heartbeat_stops(tmp_path: Path) -> None:
     cfg = cia402_config(tmp_path)
 

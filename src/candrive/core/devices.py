@@ -119,7 +119,7 @@ class DeviceSupervisor:
                 n.start(t)
         out.extend(self._heartbeats(t))
         for n in self.nodes:
-            out.extend(OutFrame(i, d) for i, d in n.tick(t))
+            out.extend(OutFrame(i, d, expires=False) for i, d in n.tick(t))
         return out
 
     def _heartbeats(self, t: float) -> list[OutFrame]:
@@ -128,7 +128,7 @@ class DeviceSupervisor:
             return []
         frame, period = hb
         self._heartbeat_due = max(self._heartbeat_due + period, t + period / 2)
-        return [OutFrame(*frame)]
+        return [OutFrame(*frame, expires=False)]
 
     def commands(self, speeds: Mapping[str, float] | None) -> list[OutFrame]:
         """Each drive's command frames: its side's speed while it operates, else zero
@@ -155,7 +155,7 @@ class DeviceSupervisor:
             return None
         out = self._heartbeats(t) + self.commands(None)
         for n in self.nodes:
-            out.extend(OutFrame(i, d) for i, d in n.tick(t))
+            out.extend(OutFrame(i, d, expires=False) for i, d in n.tick(t))
         return out
 
     def zero_frames(self) -> list[OutFrame]:

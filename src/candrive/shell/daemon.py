@@ -13,7 +13,9 @@ the sans-IO :class:`~candrive.core.drive.DriveCore`:
   period, and pets the systemd watchdog, so a hung loop is detected;
 * ``send`` writes frames without blocking; a frame past its deadline, or one the bus
   cannot take now, is dropped and never sent late; the core hears of every outcome and
-  decides (SEND_DROPPED, and a BUS_ERROR fault when refusals persist);
+  decides (SEND_DROPPED, and a BUS_ERROR fault when refusals persist).  A device's
+  protocol frame (NMT, SDO, heartbeat: ``OutFrame.expires`` False) is the exception:
+  nothing forms it again, so it goes out late, in order, rather than never;
 * ``persist`` writes the pose atomically every ``state.interval_s``;
 * ``signals`` waits for SIGTERM or SIGINT.
 
@@ -376,8 +378,9 @@ class Daemon:
             if not core.may_send(frame):  # formed before the stop: withheld, not dropped
                 continue
             bus = self.port.bus
-            if now > deadline or bus is None:
-                core.sent(now, SendResult.DROPPED, frame)  # late, or no bus: never sent late
+            if bus is None or (now > deadline and frame.expires):
+                # no bus, or stale (a command, a cyclic output): never sent late
+                core.sent(now, SendResult.DROPPED, frame)
                 continue
             try:
                 bus.send(to_message(frame), timeout=0)
