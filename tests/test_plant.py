@@ -136,3 +136,22 @@ def test_articulated_hold_and_rate_limit() -> None:
     p.advance(1.0)
     assert p.phi == pytest.approx(0.2, abs=1e-9)
     assert p.measured()[1] == pytest.approx(0.2, abs=1e-4)
+
+
+def test_a_plant_starved_of_cpu_says_how_far_behind_each_schedule_it_is() -> None:
+    """Two feedback messages (100 ms speed, 20 ms joint), polled once 1 s late: the
+    speed is sent first, and each schedule counts the frames due and not yet sent."""
+    pp = articulated_plant_params(
+        ART_ROBOT, feedback_period_s=0.1, joint_feedback_period_s=0.02, watchdog_s=1e9
+    )
+    p = ArticulatedPlant(pp, pose=Pose(0.0, 0.0, 0.0))
+    speed, joint = p.schedules
+    assert (speed.period_s, joint.period_s) == (0.1, 0.02)
+    assert (speed.behind(0.0), joint.behind(0.0)) == (0, 0)
+    p.advance(1.0)
+    assert (speed.behind(1.0), joint.behind(1.0)) == (10, 50)  # 0.1 … 1.0, 0.02 … 1.0
+    for _ in range(12):  # the speed's 10 first, then the joint's
+        assert p.feedback_due() is not None
+    assert (speed.behind(1.0), joint.behind(1.0)) == (0, 48)
+    (one,) = DiffPlant(diff_plant_params(ROBOT)).schedules  # one message, one schedule
+    assert one.behind(0.0) == 0

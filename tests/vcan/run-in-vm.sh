@@ -33,6 +33,8 @@
 #   CANDRIVE_VM_MEM      guest memory (default 2G)
 #   CANDRIVE_VM_TIMEOUT  seconds before the VM is killed (default 1800)
 #   CANDRIVE_VM_QEMU     the QEMU binary (default qemu-system-x86_64)
+#   CANDRIVE_VM_NICE     the niceness adjustment QEMU runs at (default -10: the guest is
+#                        the robot computer, ahead of the host's other work)
 #   CANDRIVE_VM_ENV      extra variable names to pass into the guest (space-separated)
 set -euo pipefail
 
@@ -225,7 +227,12 @@ boot() { # boot() TIMEOUT_S: run the guest once with $ctl/cmd; sets qrc
     # virtual machines commonly do
     rm -f "$ctl/status" "$ctl/error" "$ctl/started"
     set +e
+    # nice: the emulated robot computer gets the host's CPU before the host's other work
+    # (a TCG guest left 0.6 of a core beside a CPU load runs some 30 times slower than a
+    # robot computer, and no timing in it means anything); without the privilege to raise
+    # a priority, nice says so and QEMU runs at the caller's
     timeout --foreground -k 10 "$limit" \
+        nice -n "${CANDRIVE_VM_NICE:--10}" \
         "$qemu" -M pc "${accel_args[@]}" \
         -smp "${CANDRIVE_VM_CPUS:-2}" -m "${CANDRIVE_VM_MEM:-2G}" \
         -nodefaults -no-user-config -display none -no-reboot \

@@ -51,13 +51,19 @@ from tests.vcan.tools import (
     vcan_config,
 )
 
-pytestmark = pytest.mark.vcan
+# a test's own waits (DRIVE_TIMEOUT_S, START_TIMEOUT_S) say what they waited for; the
+# suite's 120 s per-test timeout would kill a slow test on a starved guest before they can
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(400)]
 
 DRIVE_TIMEOUT_S = 120.0
 
 
 def wait_feedback(mon: Monitor, n: int = 20) -> None:
+    """Until the plant's feedback is on the bus and the daemon has taken it (a goal sent
+    before that is refused, NO_FEEDBACK_YET: on a slow guest the daemon may still be
+    starting when the sim's first frames go out)."""
     mon.wait("the plant's feedback", lambda: len(mon.of(FEEDBACK_ID)) >= n, START_TIMEOUT_S)
+    wait_fed(mon)
 
 
 @contextlib.contextmanager
@@ -774,13 +780,18 @@ def test_the_j1939_wheel_loader_drives_to_a_goal_on_vcan0(
     # frame the sim says it sent, per ID; and the sim keeps each message's schedule (a
     # frame due while it was starved goes out as soon as it runs again, so the frames'
     # bus times bunch after a stall and neither their median interval nor their mean is
-    # the cycle on a loaded guest), so the counts are in the ratio of the cycles, 100 ms
-    # to 20 ms, within a frame of each schedule, wherever the run ends
+    # the cycle on a loaded guest), so the counts, with the frames the sim says were due
+    # and not yet sent when it stopped (a guest starved so far that the sim could not
+    # catch up), are in the ratio of the cycles, 100 ms to 20 ms, within a frame of each
+    # schedule, wherever the run ends
     n_speed = sum(1 for f in frames if f[1] == CCVS1_ID)
     n_joint = sum(1 for f in frames if f[1] == ARTICULATION_ID)
     sent = sim.sent_by_id()
     assert n_speed > 20 and (n_speed, n_joint) == (sent[CCVS1_ID], sent[ARTICULATION_ID])
-    assert abs(n_joint - 5 * n_speed) <= 1 + 5, (n_speed, n_joint)
+    behind = sim.behind()
+    assert set(behind) <= {0.1, 0.02}, behind
+    due_speed, due_joint = n_speed + behind.get(0.1, 0), n_joint + behind.get(0.02, 0)
+    assert abs(due_joint - 5 * due_speed) <= 1 + 5, (n_speed, n_joint, behind)
     # our commands: PDU1 to the machine controller, the joint steered (not HOLD) on the way
     cmds = [wire.decode(f) for f in frames if f[1] == MACHINE_CMD_ID]
     moving = [d for d in cmds if d["SpeedSetpoint"] > 0]
@@ -797,7 +808,8 @@ def test_the_j1939_wheel_loader_drives_to_a_goal_on_vcan0(
         print(
             f"\nj1939: {n_speed} CCVS1, {n_joint} ARTICULATION frames "
             f"({n_joint / n_speed:.3f} per CCVS1), {len(cmds)} MACHINE_CMD; "
-            f"goal reached {frames[at][0] - t:.1f} s after it was sent"
+            f"goal reached {frames[at][0] - t:.1f} s after it was sent; the sim behind its "
+            f"schedules at its end by {behind or 'nothing'}"
         )
     # arrival as the daemon decided it (its line names the pose it judged by)
     dist, dth = arrival_error(daemon)

@@ -486,6 +486,13 @@ class Sim(Proc):
         pairs = (kv.split(": ") for kv in m.group(1).split(", ") if ": " in kv)
         return {int(k, 16): int(v) for k, v in pairs}
 
+    def behind(self) -> dict[float, int]:
+        """Per feedback cycle (s): the frames the sim says were due at its end and not
+        yet sent (it was starved of CPU); a cycle it kept is 0."""
+        m = re.search(r"candrive sim: behind its schedule at the end: (.*) due", self.output())
+        said = [] if m is None else re.findall(r"(\d+) of the ([\d.]+) ms cycle", m.group(1))
+        return {float(ms) / 1e3: int(n) for n, ms in said}
+
 
 class Candump(Proc):
     """``candump -L vcan0`` into a log file (the format ``candrive replay`` reads)."""

@@ -372,6 +372,10 @@ def run(args: argparse.Namespace) -> int:
     sent = _until_signal(node)
     each = ", ".join(f"0x{fid:X}: {n}" for fid, n in sorted(node.sent_by_id.items()))
     print(f"candrive sim: sent {sent} feedback frames ({each or 'none'})")
+    late = [(c, n) for c, n in sorted(node.behind.items(), reverse=True) if n]
+    if late:  # starved of CPU: behind its schedule, and it says so
+        said = ", ".join(f"{n} of the {c * 1e3:g} ms cycle" for c, n in late)
+        print(f"candrive sim: behind its schedule at the end: {said} due and not yet sent")
     return 0
 
 

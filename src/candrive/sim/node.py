@@ -62,6 +62,9 @@ class SimNode:
         self.truth_log = truth_log
         self.sent = 0
         self.sent_by_id: dict[int, int] = {}  # feedback frames sent, per frame ID
+        # at the end, per feedback cycle (s): the frames due and not yet sent (a node
+        # starved of CPU falls behind its schedule)
+        self.behind: dict[float, int] = {}
         self.feedback_enabled = True
         self.bus: Any = None
         self.t0: float | None = None  # the monotonic time the simulation's clock started
@@ -132,6 +135,8 @@ class SimNode:
                 wait = max(0.0, self.plant.next_feedback_t - (time.monotonic() - t0))
                 await self._wait(wait)
         finally:
+            end = time.monotonic() - t0
+            self.behind = {sch.period_s: sch.behind(end) for sch in self.plant.schedules}
             truth.close()
             if self.bus is not None:
                 with contextlib.suppress(Exception):

@@ -12,13 +12,16 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from candrive.codec.peer import Peer
 from candrive.codec.rolemap import RoleMap
 from candrive.config import Config
 from candrive.frames import OutFrame
 from candrive.kinematics import Pose
+
+if TYPE_CHECKING:
+    from candrive.sim.plants import FeedbackSchedule
 
 __all__ = ["Imperfections", "Plant", "SimPart", "sim_part"]
 
@@ -51,6 +54,11 @@ class Plant(Protocol):
 
     @property
     def next_feedback_t(self) -> float: ...
+
+    @property
+    def schedules(self) -> tuple[FeedbackSchedule, ...]:
+        """Its feedback schedules, one per feedback message cycle."""
+        ...
 
     def advance(self, until_t: float) -> None: ...
 

@@ -71,6 +71,13 @@ class FeedbackSchedule:
     def __post_init__(self) -> None:
         self.next_t = self.period_s
 
+    def behind(self, t: float) -> int:
+        """The frames due by ``t`` and not yet sent (a node starved of CPU falls behind
+        its schedule; it sends them as soon as it runs again)."""
+        if t + 1e-12 < self.next_t:
+            return 0
+        return int((t + 1e-12 - self.next_t) // self.period_s) + 1
+
     def due(self, t: float) -> float | None:
         """The reported timestamp if a frame is due and not dropped at ``t``, else None."""
         if t + 1e-12 < self.next_t:
@@ -99,6 +106,11 @@ class _Reports:
     @property
     def dropped_frames(self) -> int:
         return self.schedule.dropped
+
+    @property
+    def schedules(self) -> tuple[FeedbackSchedule, ...]:
+        """Its feedback schedules, one per feedback message cycle."""
+        return (self.schedule,)
 
 
 @dataclass(frozen=True, slots=True)
@@ -351,6 +363,11 @@ class ArticulatedPlant(_Reports):
     def dropped_frames(self) -> int:
         js = self.joint_schedule
         return self.schedule.dropped + (0 if js is None else js.dropped)
+
+    @property
+    def schedules(self) -> tuple[FeedbackSchedule, ...]:
+        js = self.joint_schedule
+        return (self.schedule,) if js is None else (self.schedule, js)
 
     def command(self, t: float, speed_mps: float, joint_rad: float | None) -> None:
         self._queue.append((t + self.p.latency_s, speed_mps, joint_rad))
