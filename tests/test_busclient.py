@@ -3,6 +3,8 @@ and the drive send, as ``candrive monitor`` and ``candrive goal --wait`` read it
 
 from __future__ import annotations
 
+import time
+
 from candrive.host.busclient import OutputDecoder, Telemetry
 from candrive.robot import load_config, load_robot
 from tests.conftest import ROOT
@@ -42,3 +44,30 @@ def test_a_rate_falls_once_its_frames_stop() -> None:
     assert abs(tel.rate("pose", 11.99) - 100.0) < 1.0
     assert tel.rate("pose", 12.99) < 60.0  # a second after the last frame
     assert tel.rate("pose", 14.5) == 0.0  # the window is empty
+
+
+def test_frames_by_a_deadline_are_read_however_late_and_none_after() -> None:
+    """What reached the socket by the deadline is read even when the reading starts
+    after it; a frame received after the deadline ends the reading, unread."""
+    import uuid
+
+    import can
+
+    from candrive.host.busclient import BusClient
+
+    cfg = load_config(ROOT / "config" / "diffdrive.yaml")
+    ch = f"t-{uuid.uuid4().hex[:8]}"
+    with BusClient(cfg, interface="virtual", channel=ch) as client:
+        other = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+        try:
+            for i in range(3):
+                other.send(can.Message(arbitration_id=0x120 + i, is_extended_id=False))
+            deadline = time.time()
+            time.sleep(0.05)  # the reader runs late: the deadline has passed
+            other.send(can.Message(arbitration_id=0x130, is_extended_id=False))
+            got = [m.arbitration_id for m in client.frames_by(deadline)]
+            assert got == [0x120, 0x121, 0x122]
+            # 0x130, received after the deadline, ended that read, unread; nothing is left
+            assert list(client.frames_by(time.time())) == []
+        finally:
+            other.shutdown()

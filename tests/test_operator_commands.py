@@ -152,6 +152,34 @@ def test_bad_config_is_78_and_missing_bus_is_1(
 
 
 @pytest.mark.slow
+def test_goal_wait_counts_a_drive_status_that_came_in_time_however_late_it_reads(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A `goal --wait` process starved past its wait for the first DRIVE_STATUS (what a
+    loaded computer does; made deterministic: it stalls 0.5 s after opening the bus,
+    and its wait ended 0.2 s before it reads) still finds the statuses its socket
+    received in time, instead of saying the daemon is not running."""
+    import candrive.commands.goal as goal_cmd
+    from candrive.host import busclient
+
+    with background(rig_config(tmp_path)) as box:
+        ch = box["daemon"].channel
+        core = box["daemon"].core
+        assert wait_until(lambda: core.has_feedback)
+        real = busclient.Telemetry
+
+        def starved(*args: object) -> busclient.Telemetry:
+            time.sleep(0.5)
+            return real(*args)  # type: ignore[arg-type]
+
+        monkeypatch.setattr(busclient, "Telemetry", starved)
+        monkeypatch.setattr(goal_cmd, "STATUS_WAIT_S", -0.2)
+        assert cli("goal", "0.2,0,0", "--wait", "--timeout", "30", channel=ch) == 0
+        out, err = capsys.readouterr()
+        assert "is the daemon running?" not in err and "arrived in" in out, (out, err)
+
+
+@pytest.mark.slow
 def test_goal_wait_without_a_daemon_says_so_on_stderr(
     capsys: pytest.CaptureFixture[str],
 ) -> None:

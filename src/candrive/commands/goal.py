@@ -77,10 +77,12 @@ def _wait(client: Any, x: float, y: float, th: float, timeout: float) -> int:
 
     tel = Telemetry(client.decoder)
     tty = sys.stdout.isatty()
-    # the goal counter before ours, so that an earlier arrival is not taken for ours
-    deadline = time.monotonic() + STATUS_WAIT_S
-    while time.monotonic() < deadline and "status" not in tel.seen:
-        _read(client, tel, 0.1)
+    # the goal counter before ours, so that an earlier arrival is not taken for ours; a
+    # DRIVE_STATUS that reached the socket in time counts, however late this process reads
+    for msg in client.frames_by(time.time() + STATUS_WAIT_S):
+        _feed(tel, msg)
+        if "status" in tel.seen:
+            break
     before = tel.status()
     if before is None:
         print(
@@ -130,7 +132,11 @@ def _wait(client: Any, x: float, y: float, th: float, timeout: float) -> int:
 
 def _read(client: Any, tel: Telemetry, timeout: float) -> str:
     msg = client.recv(timeout)
-    if msg is None or msg.is_error_frame or msg.is_remote_frame:
+    return "" if msg is None else _feed(tel, msg)
+
+
+def _feed(tel: Telemetry, msg: Any) -> str:
+    if msg.is_error_frame or msg.is_remote_frame:
         return ""
     return tel.feed(msg.arbitration_id, bytes(msg.data), time.monotonic(), msg.is_extended_id)
 

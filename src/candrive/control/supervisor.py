@@ -265,8 +265,20 @@ class Supervisor:
         if state is not self.state:
             self.transitions.append((t, self.state, state))
             if state in MOVING or self.state in MOVING:
+                g = self.goal
                 self.events.at(
-                    t, "phase", logging.INFO, "phase %s → %s", self.state.name, state.name
+                    t,
+                    "phase",
+                    logging.INFO,
+                    "phase %s → %s at (%.3f, %.3f, %.3f)%s",
+                    self.state.name,
+                    state.name,
+                    pose.x,
+                    pose.y,
+                    pose.theta,
+                    ""
+                    if g is None
+                    else f", {math.hypot(g.x - pose.x, g.y - pose.y):.4f} m from the goal",
                 )
         self.state = state
         self._phase = Phase(state, t, (pose.x, pose.y), best_t=t) if state in MOVING else None

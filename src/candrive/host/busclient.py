@@ -11,8 +11,9 @@ monitor and ``goal --wait``; :class:`BusClient` owns a python-can bus (opened wi
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +32,9 @@ from candrive.robot import Robot, load_robot
 __all__ = ["GROUPS", "BusClient", "OutputDecoder", "Telemetry", "flag_names", "state_name"]
 
 GROUPS = OUTPUT_ROLE_GROUPS
+# frames read past a deadline, at most: what a socket can hold (a bus that stamps its
+# frames in another time base would otherwise be read for ever)
+LATE_READ_MAX = 10_000
 
 
 def state_name(value: float | None) -> str:
@@ -283,3 +287,25 @@ class BusClient:
     def recv(self, timeout: float) -> Any:
         """The next frame (a ``can.Message``) or None after ``timeout`` seconds."""
         return self.bus.recv(timeout=timeout)
+
+    def frames_by(self, deadline_s: float) -> Iterator[Any]:
+        """The frames received by ``deadline_s`` (wall clock, the time base of their
+        timestamps), as they come.  Judged by when each frame reached the socket, not by
+        when this process runs: one starved past the deadline still reads what its
+        socket held by then (at most :data:`LATE_READ_MAX` frames), and nothing after (the
+        first frame received after the deadline ends it, unread)."""
+        late = 0
+        while True:
+            left = deadline_s - time.time()
+            msg = self.bus.recv(timeout=max(0.0, min(0.1, left)))
+            if msg is None:
+                if left <= 0:
+                    return
+                continue
+            if msg.timestamp > deadline_s:
+                return
+            if left <= 0:
+                late += 1
+                if late > LATE_READ_MAX:
+                    return
+            yield msg
