@@ -185,7 +185,8 @@ def test_two_processes_drive_to_a_goal_and_replay_reproduces_the_pose(tmp_path: 
     # goal that was: past the tolerance by what it rolled on after the zero command, on a
     # starved guest; at rest it settles by a few mm, mrad more)
     pose = last_pose(frames)
-    assert math.hypot(pose["X"] - 1.0, pose["Y"] - 0.5) <= arrival_error(daemon)[0] + 0.005
+    settled = min(0.02, arrival_error(daemon)[0] + 0.005)  # never looser than the 2 cm
+    assert math.hypot(pose["X"] - 1.0, pose["Y"] - 0.5) <= settled
     assert abs(pose["Theta"]) <= 0.02
     # candrive replay of the candump log reproduces the daemon's final POSE
     res = replay(cfg, dump.path)
@@ -733,7 +734,8 @@ def test_the_fd_robot_drives_to_a_goal_on_vcan0_at_mtu_72(tmp_path: Path) -> Non
         assert not any(" 100#" in ln and "##" not in ln for ln in text)
         pose = last_pose(dump.frames())  # POSE stays classic
         # where it arrived (the arrival line's distance), and a few mm of settling at rest
-        assert math.hypot(pose["X"] - 0.5, pose["Y"] - 0.2) <= arrival_error(daemon)[0] + 0.005
+        settled = min(0.02, arrival_error(daemon)[0] + 0.005)  # never looser than the 2 cm
+        assert math.hypot(pose["X"] - 0.5, pose["Y"] - 0.2) <= settled
         res = replay(cfg, dump.path)
         assert_pose_equal(pose, res["final_pose"])
         assert res["frames"]["fd_unexpected"] == 0
