@@ -133,3 +133,68 @@ def test_fault_latches_and_clear_needs_the_cause_gone() -> None:
     ctl.cause_gone(Fault.STALE_FEEDBACK)
     assert ctl.faults & Fault.STALE_FEEDBACK  # latched until CLEAR_FAULT
     assert ctl.clear_fault(1.3, Pose(0, 0, 0)) and ctl.state is State.IDLE and not ctl.faults
+
+
+def run_late(
+    ctl: GotoPose, pose: Pose, n: int, late: int, dt: float = 0.02
+) -> tuple[Pose, list[float]]:
+    """An ideal plant that carries each command out ``late`` ticks after it was formed
+    (feedback and command latency far beyond the ``lag_s`` the braking allows for);
+    returns the pose the controller was given when the goal ended, and the commanded
+    body speeds."""
+    from collections import deque
+
+    from candrive.kinematics.diff_drive import diff_drive_step
+
+    queue: deque[tuple[float, float]] = deque([(0.0, 0.0)] * late)
+    speeds = []
+    for k in range(n):
+        c = ctl.step(k * dt, pose, dt)
+        if ctl.state in (State.ARRIVED, State.FAULT):
+            return pose, speeds
+        speeds.append(c.v_mps)
+        queue.append((c.v_left_mps, c.v_right_mps))
+        vl, vr = queue.popleft()
+        pose = diff_drive_step(
+            pose, round(vl * dt / 1e-6), round(vr * dt / 1e-6), 1e-6, ctl.p.wheel_separation_m
+        )
+    return pose, speeds
+
+
+def test_a_drive_that_overshoots_is_planned_again_and_arrives_within_the_tolerance() -> None:
+    # 0.2 s late: the drive coasts past the target; it must not be called arrived there
+    for allow_reverse in (False, True):
+        ctl = GotoPose(p=diff_params(allow_reverse=allow_reverse))
+        ctl.set_goal(Goal(1.0, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
+        pose, speeds = run_late(ctl, Pose(0, 0, 0), 6000, late=10)
+        assert ctl.state is State.ARRIVED, (ctl.state, ctl.faults, pose)
+        assert 1 <= ctl.replans <= P.max_replans
+        states = [b for _, _, b in ctl.transitions]
+        i = states.index(State.ROTATE_TO_HEADING)
+        assert State.ROTATE_TO_TARGET in states[1:i]  # re-planned before the final rotation
+        # arrived where the controller judged it within the tolerance (what the commands
+        # still in flight then do is the plant's latency)
+        assert math.hypot(pose.x - 1.0, pose.y) <= P.position_tolerance_m, pose
+        assert (min(speeds) < 0.0) == allow_reverse  # backs up only where allowed
+
+
+def test_a_goal_whose_drive_keeps_ending_out_of_tolerance_is_unreachable() -> None:
+    # the pose handed to the controller puts the robot past the target at every stop
+    ctl = GotoPose(p=P)
+    ctl.set_goal(Goal(1.0, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
+    t, ends = 0.0, 0
+    while ctl.state is not State.FAULT and t < 600.0:
+        g = ctl.goal
+        assert g is not None and ctl.state is not State.ARRIVED
+        # facing the target from 5 cm short of it: DRIVE; then at rest 5 cm past it
+        face = Pose(g.x - 0.05, 0.0, 0.0) if ends % 2 == 0 else Pose(g.x + 0.05, 0.0, math.pi)
+        while ctl.state is not State.DRIVE and ctl.state is not State.FAULT:
+            ctl.step(t, face, 0.02)
+            t += 0.02
+        past = Pose(face.x + 0.1 * math.cos(face.theta), 0.0, face.theta)
+        while ctl.state is State.DRIVE:
+            ctl.step(t, past, 0.02)
+            t += 0.02
+        ends += 1
+    assert ctl.state is State.FAULT and ctl.faults & Fault.UNREACHABLE
+    assert ctl.replans == P.max_replans and ends == P.max_replans + 1

@@ -36,7 +36,6 @@ within the limits, keeping the joint where it was commanded.
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass, field
 
@@ -116,7 +115,6 @@ class PathFollower(Supervisor):
     joint_cmd: float | None = None
     path: DubinsPath | None = None
     first_plan_length_m: float = 0.0
-    replans: int = 0
     _pts: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 5)))
     _idx: int = 0
     _kappa: float = 0.0
@@ -156,7 +154,6 @@ class PathFollower(Supervisor):
         self._idx = 0
 
     def _start(self, goal: Goal, t: float, pose: Pose) -> Event:
-        self.replans = 0
         self._plan(pose)
         assert self.path is not None
         self.first_plan_length_m = self.path.length_m
@@ -233,10 +230,10 @@ class PathFollower(Supervisor):
                 if dist <= p.position_tolerance_m and head <= p.heading_tolerance_rad:
                     self._arrived(t, pose)
                 else:
-                    self._replan(t, pose)
+                    self._replan(t, pose, p.max_replans)
             return 0.0, self._kappa
         if abs(e_y) > p.replan_error_m:
-            self._replan(t, pose)
+            self._replan(t, pose, p.max_replans)
             return 0.0, self._kappa
         # curvature: previewed feed-forward plus path-frame feedback
         ahead = p.preview_s * max(abs(self.v), p.creep_mps)
@@ -257,23 +254,8 @@ class PathFollower(Supervisor):
             speed *= clamp(1.0 - lag / p.lag_slowdown_rad, p.min_speed_fraction, 1.0)
         return max(speed, p.creep_mps), kappa
 
-    def _replan(self, t: float, pose: Pose) -> None:
-        if self.replans >= self.p.max_replans:
-            self.fault(Fault.UNREACHABLE, t, pose)
-            return
-        self.replans += 1
-        self.events.at(
-            t,
-            "replan",
-            logging.INFO,
-            "re-planning (%d of at most %d) from (%.2f, %.2f)",
-            self.replans,
-            self.p.max_replans,
-            pose.x,
-            pose.y,
-        )
+    def _plan_again(self, pose: Pose) -> None:
         self._plan(pose)
-        self._enter(Event.REPLAN, t, pose)
 
     def _supervise(self, t: float, pose: Pose) -> bool:
         ph = self._phase

@@ -15,6 +15,11 @@ miss; here each move is a closed-loop phase driven by the odometry pose:
   robot back to ROTATE_TO_TARGET; it only returns to DRIVE once aligned within the
   heading tolerance, far inside that threshold, so the two cannot chatter.
 * ROTATE_TO_HEADING turns to the goal heading, then the goal is ARRIVED.
+* A drive or final rotation that comes to rest out of the position tolerance (past the
+  target after a latency the braking did not allow for, wheel slip, or beside it) plans
+  the goal again from where it stopped (REPLAN → ROTATE_TO_TARGET, reversing when the
+  target is close behind and reversing is allowed), at most ``max_replans`` times; then
+  the goal is UNREACHABLE (a fault).  So ARRIVED means within both tolerances, at rest.
 
 A phase is skipped when its goal already holds: no rotation when aligned, no drive when
 already within the position tolerance.  Speed profiles brake so as to stop on the target
@@ -74,6 +79,7 @@ class DiffParams:
     phase_timeout_s: float
     # tuning (not in the config)
     realign_rad: float = 0.35  # DRIVE → ROTATE_TO_TARGET beyond this heading error
+    max_replans: int = 3  # a drive ending out of the position tolerance: re-plan, then UNREACHABLE
     brake_fraction: float = 0.8  # the braking profiles use this share of the limits
     lag_s: float = 0.06  # the loop's latency the profiles allow for (command + feedback)
     k_heading: float = 2.0  # rad/s per rad of heading error while driving
@@ -117,11 +123,19 @@ class GotoPose(Supervisor):
         self.v = self.omega = self._accel = 0.0
 
     def _start(self, goal: Goal, t: float, pose: Pose) -> Event:
+        self._choose_direction(goal, pose)
+        return self._first_phase(pose)
+
+    def _choose_direction(self, goal: Goal, pose: Pose) -> None:
+        """Reverse to a target close behind (``control.allow_reverse``), else face it."""
         dist = math.hypot(goal.x - pose.x, goal.y - pose.y)
         bearing = math.atan2(goal.y - pose.y, goal.x - pose.x)
         behind = abs(wrap_angle(bearing - pose.theta)) > 0.5 * math.pi
         self.reverse = self.p.allow_reverse and behind and dist <= self.p.reverse_max_distance_m
-        return self._first_phase(pose)
+
+    def _plan_again(self, pose: Pose) -> None:
+        assert self.goal is not None
+        self._choose_direction(self.goal, pose)
 
     def _first_phase(self, pose: Pose) -> Event:
         assert self.goal is not None
@@ -191,7 +205,10 @@ class GotoPose(Supervisor):
             err = wrap_angle(g.theta - pose.theta)
             if abs(err) <= p.heading_tolerance_rad:
                 if abs(self.omega) <= p.creep_radps + 1e-9 and abs(self.v) <= p.creep_mps:
-                    self._arrived(t, pose)
+                    if math.hypot(dx, dy) <= p.position_tolerance_m:
+                        self._arrived(t, pose)
+                    else:  # moved off the target since (latency, slip): approach again
+                        self._replan(t, pose, p.max_replans)
                 return 0.0, 0.0
             return 0.0, self._turn(err)
         # DRIVE: hold the line from the phase's start to the target
@@ -213,13 +230,20 @@ class GotoPose(Supervisor):
         e_head = wrap_angle(math.atan2(uy, ux) - travel)
         if remaining <= p.position_tolerance_m * 0.5 or dist <= p.position_tolerance_m * 0.5:
             if abs(self.v) <= p.creep_mps + 1e-9:
-                self._enter(Event.AT_TARGET, t, pose)
+                if dist <= p.position_tolerance_m:
+                    self._enter(Event.AT_TARGET, t, pose)
+                else:  # past the target (latency, slip) or beside it: approach again
+                    self._replan(t, pose, p.max_replans)
             return 0.0, 0.0
         if abs(e_head) > p.realign_rad:
             self._enter(Event.MISALIGNED, t, pose)
             return 0.0, 0.0
-        d_eff = max(0.0, remaining - p.position_tolerance_m * 0.25 - abs(self.v) * p.lag_s)
-        speed = min(p.v_ahead_mps, stopping_speed(d_eff, p.brake_fraction * p.max_accel_mps2))
+        brake = p.brake_fraction * p.max_accel_mps2
+        # a jerk limit ramps the braking up over brake/jerk seconds: about half of that is
+        # travelled at full speed, so it counts as latency
+        lag = p.lag_s + (0.0 if p.max_jerk_mps3 is None else 0.5 * brake / p.max_jerk_mps3)
+        d_eff = max(0.0, remaining - p.position_tolerance_m * 0.25 - abs(self.v) * lag)
+        speed = min(p.v_ahead_mps, stopping_speed(d_eff, brake))
         speed = max(speed, p.creep_mps)
         w_corr = p.k_heading * e_head + p.k_cross * cross * (abs(self.v) / p.v_ahead_mps)
         w_max = 0.5 * p.omega_max_radps

@@ -128,7 +128,7 @@ class Event(Enum):
     AT_TARGET = "at target"  # within the position tolerance of the target
     MISALIGNED = "misaligned"  # heading error beyond the realign threshold while driving
     GOAL_REACHED = "goal reached"  # within both tolerances, at rest
-    REPLAN = "replan"  # the path is planned again from the current pose
+    REPLAN = "replan"  # the goal is planned again from the current pose (out of tolerance)
     CANCEL = "cancel"  # CANCEL, SET_POSE, RESET_POSE
     AT_REST = "at rest"  # decelerated to zero speed
     FAULT = "fault"  # any fault bit: ESTOP, stale feedback, bus error, stall, timeout, …
@@ -169,12 +169,14 @@ TRANSITIONS: Mapping[State, Mapping[Event, State]] = MappingProxyType(
             _S.DRIVE: {
                 **_GOALS_DIFF,
                 _E.MISALIGNED: _S.ROTATE_TO_TARGET,
+                _E.REPLAN: _S.ROTATE_TO_TARGET,
                 _E.AT_TARGET: _S.ROTATE_TO_HEADING,
                 _E.CANCEL: _S.STOPPING,
                 **_ALWAYS,
             },
             _S.ROTATE_TO_HEADING: {
                 **_GOALS_DIFF,
+                _E.REPLAN: _S.ROTATE_TO_TARGET,
                 _E.GOAL_REACHED: _S.ARRIVED,
                 _E.CANCEL: _S.STOPPING,
                 **_ALWAYS,
@@ -258,6 +260,7 @@ class Supervisor:
     # burst, so that the phases of one goal all show)
     events: LogThrottle = field(default_factory=lambda: LogThrottle(log, 10.0, burst=10))
     _goal_t: float = 0.0  # when the active goal was accepted
+    replans: int = 0  # how often the active goal was planned again (see _replan)
 
     def _enter(self, event: Event, t: float, pose: Pose) -> None:
         """Take ``event`` at time ``t`` by :data:`TRANSITIONS`; raises on an illegal one."""
@@ -383,6 +386,7 @@ class Supervisor:
         self.goal = goal
         self._goal_t = t
         self._just_reached = None
+        self.replans = 0
         self._enter(self._start(goal, t, pose), t, pose)
         return True
 
@@ -405,6 +409,31 @@ class Supervisor:
         self._just_reached = self.goal.raw or None
         self.goal = None
         self._enter(Event.GOAL_REACHED, t, pose)
+
+    def _replan(self, t: float, pose: Pose, limit: int) -> None:
+        """The active goal ended out of tolerance: plan it again from ``pose`` (REPLAN),
+        at most ``limit`` times a goal; after that it is UNREACHABLE (a fault), never
+        chased forever."""
+        if self.replans >= limit:
+            self.fault(Fault.UNREACHABLE, t, pose)
+            return
+        self.replans += 1
+        self.events.at(
+            t,
+            "replan",
+            logging.INFO,
+            "re-planning (%d of at most %d) from (%.2f, %.2f)",
+            self.replans,
+            limit,
+            pose.x,
+            pose.y,
+        )
+        self._plan_again(pose)
+        self._enter(Event.REPLAN, t, pose)
+
+    def _plan_again(self, pose: Pose) -> None:
+        """Plan the active goal from ``pose`` before a REPLAN (the controller's own)."""
+        raise NotImplementedError
 
     def _start(self, goal: Goal, t: float, pose: Pose) -> Event:
         """Plan ``goal`` from ``pose``; returns the goal event (which first phase)."""
