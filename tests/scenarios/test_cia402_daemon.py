@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 import struct
 import time
 from pathlib import Path
@@ -283,6 +284,14 @@ def test_bringup_against_an_sdo_abort_is_retried_and_refuses_goals(
     cfg = cia402_config(tmp_path)
     caplog.set_level(logging.INFO, logger="candrive")
     where, code = abort
+    # the tries that failed on the abort: a boot-up message during the first try starts
+    # the bring-up again (the drives boot as the daemon starts), so they may begin at 2
+    failed = re.compile(
+        r"left drive \(node 1\): bring-up failed \(try (\d+)\): SDO write of " + re.escape(says)
+    )
+
+    def tries() -> list[int]:
+        return [int(n) for n in failed.findall(caplog.text)]
 
     async def go() -> None:
         async with running(cfg, conditions={"left": {"aborts": {where: code}}}) as (
@@ -290,7 +299,7 @@ def test_bringup_against_an_sdo_abort_is_retried_and_refuses_goals(
             _r,
             host,
         ):
-            assert await wait_for(lambda: "try 2" in caplog.text, 20)
+            assert await wait_for(lambda: len(tries()) >= 2, 20)  # failed, and retried
             core = daemon.core
             assert core is not None and not core.devices.ready  # type: ignore[union-attr]
             assert core.warnings(time.monotonic()) & Warn.DRIVE_NOT_READY
@@ -298,7 +307,8 @@ def test_bringup_against_an_sdo_abort_is_retried_and_refuses_goals(
             assert await wait_for(lambda: core.counters.goals_refused > 0, 5)
 
     asyncio.run(go())
-    assert "left drive (node 1): bring-up failed (try 1): SDO write of " + says in caplog.text
+    got = tries()
+    assert got[0] <= 2 and got == list(range(got[0], got[0] + len(got))), caplog.text
     assert "drives not ready (left drive (node 1)" in caplog.text
 
 
