@@ -137,28 +137,32 @@ def test_fault_latches_and_clear_needs_the_cause_gone() -> None:
 
 def run_late(
     ctl: GotoPose, pose: Pose, n: int, late: int, dt: float = 0.02
-) -> tuple[Pose, list[float]]:
+) -> tuple[Pose, Pose, list[float]]:
     """An ideal plant that carries each command out ``late`` ticks after it was formed
     (feedback and command latency far beyond the ``lag_s`` the braking allows for);
-    returns the pose the controller was given when the goal ended, and the commanded
-    body speeds."""
+    returns the poses the controller was given when its last drive ended and when the
+    goal ended, and the commanded body speeds."""
     from collections import deque
 
     from candrive.kinematics.diff_drive import diff_drive_step
 
     queue: deque[tuple[float, float]] = deque([(0.0, 0.0)] * late)
     speeds = []
+    drive_end = pose
     for k in range(n):
+        before = ctl.state
         c = ctl.step(k * dt, pose, dt)
+        if before is State.DRIVE and ctl.state is not State.DRIVE:
+            drive_end = pose
         if ctl.state in (State.ARRIVED, State.FAULT):
-            return pose, speeds
+            return drive_end, pose, speeds
         speeds.append(c.v_mps)
         queue.append((c.v_left_mps, c.v_right_mps))
         vl, vr = queue.popleft()
         pose = diff_drive_step(
             pose, round(vl * dt / 1e-6), round(vr * dt / 1e-6), 1e-6, ctl.p.wheel_separation_m
         )
-    return pose, speeds
+    return drive_end, pose, speeds
 
 
 def test_a_drive_that_overshoots_is_planned_again_and_arrives_within_the_tolerance() -> None:
@@ -166,16 +170,35 @@ def test_a_drive_that_overshoots_is_planned_again_and_arrives_within_the_toleran
     for allow_reverse in (False, True):
         ctl = GotoPose(p=diff_params(allow_reverse=allow_reverse))
         ctl.set_goal(Goal(1.0, 0.0, 0.0, (1,)), 0.0, Pose(0, 0, 0))
-        pose, speeds = run_late(ctl, Pose(0, 0, 0), 6000, late=10)
+        drive_end, pose, speeds = run_late(ctl, Pose(0, 0, 0), 6000, late=10)
         assert ctl.state is State.ARRIVED, (ctl.state, ctl.faults, pose)
         assert 1 <= ctl.replans <= P.max_replans
         states = [b for _, _, b in ctl.transitions]
         i = states.index(State.ROTATE_TO_HEADING)
         assert State.ROTATE_TO_TARGET in states[1:i]  # re-planned before the final rotation
-        # arrived where the controller judged it within the tolerance (what the commands
-        # still in flight then do is the plant's latency)
-        assert math.hypot(pose.x - 1.0, pose.y) <= P.position_tolerance_m, pose
+        # the last drive ended within the tolerance; the commands still in flight then
+        # (the plant's latency) may carry it on, within the final rotation's margin
+        tol = P.position_tolerance_m
+        assert math.hypot(drive_end.x - 1.0, drive_end.y) <= tol, drive_end
+        assert math.hypot(pose.x - 1.0, pose.y) <= P.drift_factor * tol, pose
         assert (min(speeds) < 0.0) == allow_reverse  # backs up only where allowed
+
+
+def test_the_final_rotation_re_plans_only_beyond_its_margin() -> None:
+    tol = P.position_tolerance_m
+    for off, replans in ((0.95 * tol, 0), (1.5 * tol, 0), (2.5 * tol, 1)):
+        ctl = GotoPose(p=P)
+        ctl.set_goal(Goal(0.95 * tol, 0.0, 1.0, (1,)), 0.0, Pose(0, 0, 0.7))
+        assert ctl.state is State.ROTATE_TO_HEADING  # within the tolerance: no drive
+        # during the turn the pose moves to ``off`` from the goal (it stays 0.95
+        # tolerances away, drifts out, or slips well off)
+        t, pose = 0.0, Pose(0.0, 0.0, 0.7)
+        while ctl.state is State.ROTATE_TO_HEADING and t < 30.0:
+            c = ctl.step(t, pose, 0.02)
+            pose = Pose((0.95 * tol - off), 0.0, pose.theta + c.omega_radps * 0.02)
+            t += 0.02
+        assert ctl.replans == replans, (off, ctl.state)
+        assert ctl.state is (State.ARRIVED if replans == 0 else State.ROTATE_TO_TARGET)
 
 
 def test_a_goal_whose_drive_keeps_ending_out_of_tolerance_is_unreachable() -> None:

@@ -15,16 +15,21 @@ miss; here each move is a closed-loop phase driven by the odometry pose:
   robot back to ROTATE_TO_TARGET; it only returns to DRIVE once aligned within the
   heading tolerance, far inside that threshold, so the two cannot chatter.
 * ROTATE_TO_HEADING turns to the goal heading, then the goal is ARRIVED.
-* A drive or final rotation that comes to rest out of the position tolerance (past the
-  target after a latency the braking did not allow for, wheel slip, or beside it) plans
-  the goal again from where it stopped (REPLAN → ROTATE_TO_TARGET, reversing when the
-  target is close behind and reversing is allowed), at most ``max_replans`` times; then
-  the goal is UNREACHABLE (a fault).  So ARRIVED means within both tolerances, at rest.
+* A drive that comes to rest out of the position tolerance (past the target after a
+  latency the braking did not allow for, wheel slip, or beside it) plans the goal again
+  from where it stopped (REPLAN → ROTATE_TO_TARGET, reversing when the target is close
+  behind and reversing is allowed), at most ``max_replans`` times; then the goal is
+  UNREACHABLE (a fault).  The final rotation re-plans the same way only when it ends
+  more than ``drift_factor`` × the position tolerance away (the robot coasted on after
+  the drive's stop, or slipped): a margin, so that a goal reached near the tolerance's
+  edge is not re-planned over a millimetre of turning.
 
 A phase is skipped when its goal already holds: no rotation when aligned, no drive when
 already within the position tolerance.  Speed profiles brake so as to stop on the target
 (√(2·a·d) for distance and angle alike, with a margin for the loop's latency), so no
-phase overshoots and turns back.  Body speeds are rate limited (``max_accel_mps2``,
+phase overshoots (a latency beyond that margin is what the re-plan above is for).  A
+jerk limit ramps the braking up over brake/jerk seconds; half of that counts as latency.
+Body speeds are rate limited (``max_accel_mps2``,
 ``max_angular_accel_radps2``, optionally ``max_jerk_mps3``) and turned into wheel speeds,
 which are scaled together to ``max_wheel_speed_mps`` (keeping the curvature).
 
@@ -80,6 +85,7 @@ class DiffParams:
     # tuning (not in the config)
     realign_rad: float = 0.35  # DRIVE → ROTATE_TO_TARGET beyond this heading error
     max_replans: int = 3  # a drive ending out of the position tolerance: re-plan, then UNREACHABLE
+    drift_factor: float = 2.0  # the final rotation re-plans beyond this × the position tolerance
     brake_fraction: float = 0.8  # the braking profiles use this share of the limits
     lag_s: float = 0.06  # the loop's latency the profiles allow for (command + feedback)
     k_heading: float = 2.0  # rad/s per rad of heading error while driving
@@ -204,10 +210,10 @@ class GotoPose(Supervisor):
         if st is State.ROTATE_TO_HEADING:
             err = wrap_angle(g.theta - pose.theta)
             if abs(err) <= p.heading_tolerance_rad:
-                if abs(self.omega) <= p.creep_radps + 1e-9 and abs(self.v) <= p.creep_mps:
-                    if math.hypot(dx, dy) <= p.position_tolerance_m:
+                if abs(self.omega) <= p.creep_radps + 1e-9 and abs(self.v) <= p.creep_mps + 1e-9:
+                    if math.hypot(dx, dy) <= p.drift_factor * p.position_tolerance_m:
                         self._arrived(t, pose)
-                    else:  # moved off the target since (latency, slip): approach again
+                    else:  # coasted or slipped off the target since: approach again
                         self._replan(t, pose, p.max_replans)
                 return 0.0, 0.0
             return 0.0, self._turn(err)

@@ -422,11 +422,12 @@ class Supervisor:
             t,
             "replan",
             logging.INFO,
-            "re-planning (%d of at most %d) from (%.2f, %.2f)",
+            "re-planning (%d of at most %d) from (%.3f, %.3f), %.4f m from the goal",
             self.replans,
             limit,
             pose.x,
             pose.y,
+            math.hypot(self.goal.x - pose.x, self.goal.y - pose.y) if self.goal else math.nan,
         )
         self._plan_again(pose)
         self._enter(Event.REPLAN, t, pose)
