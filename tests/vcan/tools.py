@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import cantools
 
@@ -354,7 +354,10 @@ class Monitor:
 
 
 class Proc:
-    """A subprocess with its output in a file."""
+    """A subprocess with its output in a file.  Every one started is in :attr:`live`
+    until it exits; :meth:`kill_leftovers` ends those a failed test left running."""
+
+    live: ClassVar[list[Proc]] = []
 
     def __init__(
         self,
@@ -372,6 +375,19 @@ class Proc:
             args, stdout=self._out, stderr=subprocess.STDOUT, env=full_env, cwd=ROOT
         )
         self.exited_at: float | None = None
+        Proc.live.append(self)
+
+    @classmethod
+    def kill_leftovers(cls) -> list[str]:
+        """Kill what is still running (a test that failed before its clean-up ended
+        them): on the one vcan0, they would send into every later test.  Returns
+        their names."""
+        left = [p for p in cls.live if p.p.poll() is None]
+        for proc in left:
+            proc.p.kill()
+            proc.p.wait()
+        cls.live.clear()
+        return [p.name for p in left]
 
     def output(self) -> str:
         return self.log_path.read_text(errors="replace")
