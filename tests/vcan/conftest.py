@@ -24,4 +24,6 @@ def _no_leftovers() -> Iterator[None]:
     """A test that fails before its clean-up leaves its daemon, sim or candump running on
     vcan0, and they would send into every later test: end them after each test."""
     yield
-    Proc.kill_leftovers()
+    left = Proc.kill_leftovers()
+    if left:
+        print(f"killed what the test left running: {', '.join(left)}")

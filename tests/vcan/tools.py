@@ -355,7 +355,7 @@ class Monitor:
 
 class Proc:
     """A subprocess with its output in a file.  Every one started is in :attr:`live`
-    until it exits; :meth:`kill_leftovers` ends those a failed test left running."""
+    until :meth:`kill_leftovers` (after each test) ends those still running."""
 
     live: ClassVar[list[Proc]] = []
 

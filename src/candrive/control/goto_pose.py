@@ -29,9 +29,9 @@ already within the position tolerance.  Speed profiles brake so as to stop on th
 (√(2·a·d) for distance and angle alike, with a margin for the loop's latency), so no
 phase overshoots (a latency beyond that margin is what the re-plan above is for).  A
 jerk limit ramps the braking up over brake/jerk seconds; half of that counts as latency.
-Body speeds are rate limited (``max_accel_mps2``,
-``max_angular_accel_radps2``, optionally ``max_jerk_mps3``) and turned into wheel speeds,
-which are scaled together to ``max_wheel_speed_mps`` (keeping the curvature).
+Body speeds are rate limited (``max_accel_mps2``, ``max_angular_accel_radps2``,
+optionally ``max_jerk_mps3``) and turned into wheel speeds, which are scaled together
+to ``max_wheel_speed_mps`` (keeping the curvature).
 
 Supervision (faults, CANCEL, goals, the transition table) is
 :mod:`candrive.control.supervisor`'s.
@@ -211,7 +211,7 @@ class GotoPose(Supervisor):
             err = wrap_angle(g.theta - pose.theta)
             if abs(err) <= p.heading_tolerance_rad:
                 if abs(self.omega) <= p.creep_radps + 1e-9 and abs(self.v) <= p.creep_mps + 1e-9:
-                    if math.hypot(dx, dy) <= p.drift_factor * p.position_tolerance_m:
+                    if dist <= p.drift_factor * p.position_tolerance_m:
                         self._arrived(t, pose)
                     else:  # coasted or slipped off the target since: approach again
                         self._replan(t, pose, p.max_replans)

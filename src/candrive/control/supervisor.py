@@ -127,7 +127,7 @@ class Event(Enum):
     ALIGNED = "aligned"  # facing the target (or away from it, reversing)
     AT_TARGET = "at target"  # within the position tolerance of the target
     MISALIGNED = "misaligned"  # heading error beyond the realign threshold while driving
-    GOAL_REACHED = "goal reached"  # within both tolerances, at rest
+    GOAL_REACHED = "goal reached"  # at rest within the tolerances (go-to-pose.md says which)
     REPLAN = "replan"  # the goal is planned again from the current pose (out of tolerance)
     CANCEL = "cancel"  # CANCEL, SET_POSE, RESET_POSE
     AT_REST = "at rest"  # decelerated to zero speed
@@ -414,6 +414,7 @@ class Supervisor:
         """The active goal ended out of tolerance: plan it again from ``pose`` (REPLAN),
         at most ``limit`` times a goal; after that it is UNREACHABLE (a fault), never
         chased forever."""
+        assert self.goal is not None
         if self.replans >= limit:
             self.fault(Fault.UNREACHABLE, t, pose)
             return
@@ -427,7 +428,7 @@ class Supervisor:
             limit,
             pose.x,
             pose.y,
-            math.hypot(self.goal.x - pose.x, self.goal.y - pose.y) if self.goal else math.nan,
+            math.hypot(self.goal.x - pose.x, self.goal.y - pose.y),
         )
         self._plan_again(pose)
         self._enter(Event.REPLAN, t, pose)
