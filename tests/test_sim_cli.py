@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -56,6 +57,29 @@ def test_sim_runs_and_reports(tmp_path: Path, cfg: str) -> None:
     assert sent >= 0.5 * rows * 0.02 / cycle, (sent, rows)
     rows = truth.read_text().splitlines()
     assert rows[0] == "t,x,y,theta" and len(rows) > 20
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
+def test_the_cia402_sim_ends_on_a_signal_and_reports(tmp_path: Path, sig: int) -> None:
+    """The CiA 402 drives' loop ends on SIGINT or SIGTERM, exit 0, with its report (the
+    handler sets a lock-free flag: tests/test_signals.py)."""
+    truth = tmp_path / "truth.csv"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "candrive", "sim", "--config",
+         str(ROOT / "config" / "diffdrive-cia402.yaml"), "--interface", "virtual",
+         "--channel", f"sim-cia402-{sig}", "--truth-log", str(truth)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (truth.exists() and len(truth.read_text().splitlines()) > 20):
+        assert time.monotonic() < deadline and p.poll() is None, p.stderr
+        time.sleep(0.05)
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    # the two drives' heartbeats (0x700 + node ID) at least
+    assert re.search(r"sent [1-9]\d* drive frames \(.*0x70[0-9A-F]: [1-9]", out), out
 
 
 def test_sim_without_kernel_can_says_what_to_load() -> None:

@@ -17,15 +17,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
 from candrive.commands._common import UsageError, add_common, described, open_client, parse_pose
 from candrive.frames import HostCommand
+from candrive.shell.signals import StopFlag, stop_on_signals
 
 __all__ = ["KEYS", "MAX_FRAMES_PER_POLL", "REDRAW_S", "View", "add_subparser", "run"]
 
@@ -51,7 +49,7 @@ def add_subparser(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
-    with open_client(args) as client, _stop_on_signals() as stopped:
+    with open_client(args) as client, stop_on_signals() as stopped:
         view = View(client, stopped)
         if args.plain or not sys.stdout.isatty():
             return view.plain(args.duration)
@@ -60,30 +58,14 @@ def run(args: argparse.Namespace) -> int:
         return int(curses.wrapper(view.curses, args.duration))
 
 
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[threading.Event]:
-    """SIGINT and SIGTERM set an event the view's loop checks, rather than raising
-    wherever the main thread happens to be (inside the bus's receive, a lock of its
-    reader): the loop ends at its next turn and the bus is shut down in order."""
-    stopped = threading.Event()
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, lambda _s, _f: stopped.set())
-    try:
-        yield stopped
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
 class View:
     """The telemetry of one bus and how to show it."""
 
-    def __init__(self, client: Any, stopped: threading.Event | None = None) -> None:
+    def __init__(self, client: Any, stopped: StopFlag | None = None) -> None:
         from candrive.host.busclient import Telemetry
 
         self.client = client
-        self.stopped = threading.Event() if stopped is None else stopped  # SIGINT, SIGTERM
+        self.stopped = StopFlag() if stopped is None else stopped  # SIGINT, SIGTERM
         self.tel = Telemetry(client.decoder)
         codec = client.codec
         self.cycle = {

@@ -425,12 +425,10 @@ def _imperfections(args: argparse.Namespace) -> Any:
 
 def _run_cia402(args: argparse.Namespace, cfg: Any, setup: Any) -> int:
     """The robot's CiA 402 drives on the bus until SIGTERM or SIGINT."""
-    import signal
-    import threading
-
     import can
 
     from candrive.shell.bus import why_unavailable
+    from candrive.shell.signals import stop_on_signals
     from candrive.sim.cia402_robot import Cia402Robot
 
     schedule, conditions = drive_faults(args, list(setup.nodes))
@@ -447,11 +445,9 @@ def _run_cia402(args: argparse.Namespace, cfg: Any, setup: Any) -> int:
         )
     except ValueError as e:  # wheels no side holds, shared node IDs
         raise ConfigError(str(e), file=cfg.path, where="drive.nodes") from None
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
     try:
-        robot.run(stop)
+        with stop_on_signals() as stop:
+            robot.run(stop)
     except (OSError, can.CanError) as e:  # the bus could not be opened
         raise CandriveError(
             f"cannot open the bus: {why_unavailable(e, robot.interface, robot.channel)}"

@@ -28,6 +28,7 @@ import can
 from candrive.config import Config
 from candrive.kinematics import Pose
 from candrive.shell.bus import open_bus
+from candrive.shell.signals import StopFlag
 from candrive.sim.canopen_drive import DriveBus, DriveSpec, Scheduled
 from candrive.sim.parts import Imperfections
 from candrive.sim.plants import DiffPlant, diff_plant_params
@@ -203,7 +204,7 @@ class Cia402Robot:
             done.set()
             await task
 
-    def run(self, stop: threading.Event) -> None:
+    def run(self, stop: StopFlag | threading.Event) -> None:
         """Run until ``stop`` is set.  Like real drives, the nodes outlive their bus: if
         the interface goes down they re-open it every 0.1 s (the drives' consumer
         heartbeat stops the wheels meanwhile)."""
@@ -228,7 +229,7 @@ class Cia402Robot:
                 with contextlib.suppress(Exception):
                     self.drives.bus.shutdown()
 
-    def _round(self, drives: DriveBus, stop: threading.Event) -> None:
+    def _round(self, drives: DriveBus, stop: StopFlag | threading.Event) -> None:
         where = f"{self.interface}/{self.channel}"
         if drives.bus is None:
             try:
