@@ -263,7 +263,7 @@ def test_the_j1939_node_lines_follow_the_claim_and_show_the_dm1() -> None:
 def test_a_signal_ends_the_monitor_at_once(sig: signal.Signals) -> None:
     """SIGINT (Ctrl-C) or SIGTERM ends `monitor --plain` within a second, exit 0: the
     loop sees the signal at its next turn, never an exception in the middle of a read
-    (a monitor in the VM tier did not exit on SIGINT)."""
+    nor a lock the handler waits on (tests/test_signals.py fires it at every line)."""
     p = subprocess.Popen(
         [sys.executable, "-m", "candrive", "monitor", "--plain", "--config",
          str(ROOT / "config" / "diffdrive.yaml"), "--interface", "virtual",

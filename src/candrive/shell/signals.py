@@ -5,8 +5,9 @@ A Python signal handler runs in the main thread between two bytecodes, wherever 
 thread is.  ``threading.Event.set`` takes the event's own (non-reentrant) lock; a signal
 that arrives while the main thread is inside ``Event.wait`` holding that lock (between
 entering it and sleeping, or after waking) makes the handler wait for ever on a lock its
-own thread holds.  Python's ``signal`` documentation warns of exactly that, and a
-monitor in a starved VM hung so after Ctrl-C.  Raising ``KeyboardInterrupt`` instead can
+own thread holds.  Python's ``signal`` documentation warns of exactly that; a monitor
+in a starved VM stopped printing at Ctrl-C and never exited, which this explains, and
+tests/test_signals.py makes it happen at will.  Raising ``KeyboardInterrupt`` instead can
 leave a lock of the bus's reader held.  A plain attribute does neither: the loop sees it
 at its next turn.  (The daemon and the asyncio commands use the event loop's
 ``add_signal_handler``, which runs the handler as an ordinary callback.)
