@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from candrive.control.dubins import _advance, candidates, shortest
@@ -18,16 +18,22 @@ angles = st.floats(-math.pi, math.pi)
 
 @settings(max_examples=300)
 @given(coords, coords, angles, coords, coords, angles, st.floats(1.0, 10.0))
+# found by a CI run: 7 nm from the goal, the closed forms give the zero path, which ends
+# within the 1e-6 · r that `shortest` accepts
+@example(-6.9619353811578636e-09, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 def test_reaches_the_goal_exactly(
     x0: float, y0: float, t0: float, x1: float, y1: float, t1: float, r: float
 ) -> None:
     a, b = Pose(x0, y0, t0), Pose(x1, y1, t1)
     p = shortest(a, b, r)
     e = p.end()
-    assert math.hypot(e.x - b.x, e.y - b.y) < 1e-6 * max(1, r)
+    miss = math.hypot(e.x - b.x, e.y - b.y)
+    assert miss < 1e-6 * max(1, r)
     assert abs(angle_diff(e.theta, b.theta)) < 1e-6
     assert all(v >= 0 for v in p.lengths_m)
-    assert p.length_m >= math.hypot(x1 - x0, y1 - y0) - 1e-9
+    # no shorter than the straight line to where it ends (the triangle inequality: the
+    # line to the goal less the miss)
+    assert p.length_m >= math.hypot(x1 - x0, y1 - y0) - miss - 1e-9
 
 
 @settings(max_examples=100)
