@@ -18,8 +18,8 @@ angles = st.floats(-math.pi, math.pi)
 
 @settings(max_examples=300)
 @given(coords, coords, angles, coords, coords, angles, st.floats(1.0, 10.0))
-# found by a CI run: 7 nm from the goal, the closed forms give the zero path, which ends
-# within the 1e-6 · r that `shortest` accepts
+# found by a CI run: 7 nm behind the goal, the closed forms' 2 − 2cos lost d² and gave the
+# zero path (see test_poses_nanometres_apart_get_the_straight_between_them)
 @example(-6.9619353811578636e-09, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 def test_reaches_the_goal_exactly(
     x0: float, y0: float, t0: float, x1: float, y1: float, t1: float, r: float
@@ -27,13 +27,22 @@ def test_reaches_the_goal_exactly(
     a, b = Pose(x0, y0, t0), Pose(x1, y1, t1)
     p = shortest(a, b, r)
     e = p.end()
-    miss = math.hypot(e.x - b.x, e.y - b.y)
-    assert miss < 1e-6 * max(1, r)
+    assert math.hypot(e.x - b.x, e.y - b.y) < 1e-6 * max(1, r)
     assert abs(angle_diff(e.theta, b.theta)) < 1e-6
     assert all(v >= 0 for v in p.lengths_m)
-    # no shorter than the straight line to where it ends (the triangle inequality: the
-    # line to the goal less the miss)
-    assert p.length_m >= math.hypot(x1 - x0, y1 - y0) - miss - 1e-9
+    assert p.length_m >= math.hypot(x1 - x0, y1 - y0) - 1e-9
+
+
+@pytest.mark.parametrize("gap_m", [1e-12, 7e-9, 1e-7, 1e-4])
+@pytest.mark.parametrize("r", [1.0, 4.0, 10.0])
+def test_poses_nanometres_apart_get_the_straight_between_them(gap_m: float, r: float) -> None:
+    """A start just behind the goal, same heading: the straight of that length, not the
+    zero path that ``2 + d² − 2cos(α − β)`` gave once d² fell below its rounding."""
+    for th in (0.0, 1.0, -2.5):
+        a = Pose(-gap_m * math.cos(th), -gap_m * math.sin(th), th)
+        p = shortest(a, Pose(0.0, 0.0, th), r)
+        # femtometres of slack for the start's own rounding; the zero path is far outside
+        assert math.isclose(p.length_m, gap_m, rel_tol=1e-6, abs_tol=1e-15 * r), (gap_m, r, th, p)
 
 
 @settings(max_examples=100)

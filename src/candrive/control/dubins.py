@@ -78,36 +78,40 @@ def _advance(x: float, y: float, th: float, kappa: float, d: float) -> tuple[flo
 
 
 def _words(alpha: float, beta: float, d: float) -> dict[str, tuple[float, float, float]]:
-    """Normalized segment lengths (t, p, q) of every feasible word (Shkel & Lumelsky)."""
+    """Normalized segment lengths (t, p, q) of every feasible word (Shkel & Lumelsky).
+
+    Written without cancellation, so poses nanometres apart get the straight between
+    them, not a zero path: ``2 − 2cos(α − β)`` as ``4sin²((α − β)/2)``, which keeps d²;
+    and the CCC words' middle arc from the squared straights of RSR and LSL,
+    cos p = 1 − p²/8, as p = 2π − 2·asin(√p² / 4) (an acos near 1 rounds p to 0 there).
+    """
     sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-    cab = math.cos(alpha - beta)
+    h = 4.0 * math.sin((alpha - beta) / 2.0) ** 2  # = 2 − 2cos(α − β), without cancelling
     out: dict[str, tuple[float, float, float]] = {}
-    p2 = 2 + d * d - 2 * cab + 2 * d * (sa - sb)
-    if p2 >= 0:
+    p2_lsl = d * d + h + 2 * d * (sa - sb)
+    if p2_lsl >= 0:
         tmp = math.atan2(cb - ca, d + sa - sb)
-        out["LSL"] = (_mod2pi(-alpha + tmp), math.sqrt(p2), _mod2pi(beta - tmp))
-    p2 = 2 + d * d - 2 * cab + 2 * d * (sb - sa)
-    if p2 >= 0:
+        out["LSL"] = (_mod2pi(-alpha + tmp), math.sqrt(p2_lsl), _mod2pi(beta - tmp))
+    p2_rsr = d * d + h + 2 * d * (sb - sa)
+    if p2_rsr >= 0:
         tmp = math.atan2(ca - cb, d - sa + sb)
-        out["RSR"] = (_mod2pi(alpha - tmp), math.sqrt(p2), _mod2pi(-beta + tmp))
-    p2 = -2 + d * d + 2 * cab + 2 * d * (sa + sb)
+        out["RSR"] = (_mod2pi(alpha - tmp), math.sqrt(p2_rsr), _mod2pi(-beta + tmp))
+    p2 = d * d - h + 2 * d * (sa + sb)
     if p2 >= 0:
         p = math.sqrt(p2)
         tmp = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
         out["LSR"] = (_mod2pi(-alpha + tmp), p, _mod2pi(-_mod2pi(beta) + tmp))
-    p2 = -2 + d * d + 2 * cab - 2 * d * (sa + sb)
+    p2 = d * d - h - 2 * d * (sa + sb)
     if p2 >= 0:
         p = math.sqrt(p2)
         tmp = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
         out["RSL"] = (_mod2pi(alpha - tmp), p, _mod2pi(beta - tmp))
-    tmp = (6.0 - d * d + 2 * cab + 2 * d * (sa - sb)) / 8.0
-    if abs(tmp) <= 1:
-        p = _mod2pi(TWO_PI - math.acos(tmp))
+    if 0 <= p2_rsr <= 16:  # |cos p| <= 1
+        p = TWO_PI - 2.0 * math.asin(math.sqrt(p2_rsr) / 4.0)
         t = _mod2pi(alpha - math.atan2(ca - cb, d - sa + sb) + p / 2.0)
         out["RLR"] = (t, p, _mod2pi(alpha - beta - t + p))
-    tmp = (6.0 - d * d + 2 * cab + 2 * d * (sb - sa)) / 8.0
-    if abs(tmp) <= 1:
-        p = _mod2pi(TWO_PI - math.acos(tmp))
+    if 0 <= p2_lsl <= 16:  # |cos p| <= 1
+        p = TWO_PI - 2.0 * math.asin(math.sqrt(p2_lsl) / 4.0)
         t = _mod2pi(-alpha - math.atan2(ca - cb, d + sa - sb) + p / 2.0)
         out["LRL"] = (t, p, _mod2pi(_mod2pi(beta) - alpha - t + p))
     return out
