@@ -33,7 +33,9 @@ PERIOD = 0.02
 
 
 def arun(coro):  # type: ignore[no-untyped-def]
-    return asyncio.run(asyncio.wait_for(coro, 60), debug=False)
+    # above every wait a test makes (at most 60 s), so that wait reports what it saw, and
+    # below pytest's own 120 s
+    return asyncio.run(asyncio.wait_for(coro, 90), debug=False)
 
 
 @pytest.mark.slow
@@ -964,7 +966,9 @@ def test_articulated_feedback_from_two_messages_reaches_a_goal(tmp_path: Path) -
         async with running(cfg, plant=plant) as (daemon, node, host):
             assert await wait_for(lambda: daemon.core.has_feedback, 10)
             t0 = host.goal(8.0, 1.0, 0.2)
-            assert await wait_for(lambda: daemon.core.controller.goals_reached == 1, 60)
+            reached = await wait_for(lambda: daemon.core.controller.goals_reached == 1, 60)
+            # a run beside a CPU load once saw no arrival in the test's 60 s: say why
+            assert reached, daemon.core.snapshot(time.monotonic())
             t1 = time.monotonic()
             n_speed = len(host.frames(0x110, t0)) - len(host.frames(0x110, t1))
             n_joint = len(host.frames(0x118, t0)) - len(host.frames(0x118, t1))
