@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import io
 import json
-import time
+import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,23 +24,40 @@ PLANT = diff_plant(counter_start=2**31 - 3000, seed=1)
 
 class Operator(io.TextIOBase):
     """stdin: Enter when asked to place the robot (it is moved to the mark), then where
-    the plant truly stopped."""
+    the plant truly stopped.
 
-    def __init__(self, node) -> None:  # type: ignore[no-untyped-def]
-        self.node = node
+    The plant is stepped by the simulator on the rig's loop thread, and a step reads the
+    pose and writes it back: a move from this thread could land between the two and be
+    overwritten by the pose from before it.  So the move and the read are done on the
+    rig's loop, between two steps."""
+
+    def __init__(self, box: dict[str, Any]) -> None:
+        self.box = box
         self.k = 0
+
+    def _on_rig_loop(self, fn: Callable[[], str]) -> str:
+        done = threading.Event()
+        out: list[str] = []
+
+        def call() -> None:
+            out.append(fn())
+            done.set()
+
+        self.box["loop"].call_soon_threadsafe(call)
+        assert done.wait(30.0), "the rig's loop did not run the operator's move"
+        return out[0]
 
     def readline(self, size: int = -1) -> str:  # type: ignore[override]
         self.k += 1
-        plant = self.node.plant
+        plant = self.box["node"].plant
         if self.k % 2 == 1:
-            for _ in range(20):  # the sim thread writes the pose too: until it holds
+
+            def place() -> str:
                 plant.pose = Pose(0.0, 0.0, 0.0)
-                time.sleep(0.05)
-                if abs(plant.pose.x) < 1e-9 and abs(plant.pose.y) < 1e-9:
-                    break
-            return "\n"
-        return f"{plant.pose.x!r},{plant.pose.y!r}\n"
+                return "\n"
+
+            return self._on_rig_loop(place)
+        return self._on_rig_loop(lambda: f"{plant.pose.x!r},{plant.pose.y!r}\n")
 
 
 @pytest.mark.slow
@@ -48,7 +67,7 @@ def test_umbmark_over_the_bus(
     cfg = rig_config(tmp_path, v_ahead_mps=0.6, v_rot_mps=0.3, max_angular_accel_radps2=4.0)
     with background(cfg, plant=PLANT) as box:
         ch = box["daemon"].channel
-        monkeypatch.setattr("sys.stdin", Operator(box["node"]))
+        monkeypatch.setattr("sys.stdin", Operator(box))
         cfg_file = str(ROOT / "config" / "diffdrive.yaml")
         bus = ["--interface", "virtual", "--channel", ch]
         run = ["--side", "0.6", "--runs", "1", "--save-errors", str(tmp_path / "errors.csv")]

@@ -84,10 +84,19 @@ def open_bus(
     filter_ids: frozenset[int] | None = None,
     filter_masks: Masked = frozenset(),
     fd: bool = False,
+    stamped: bool = False,
 ) -> Any:
     """Open a python-can bus, ignoring any user config; with ``fd``, for CAN FD (on
     socketcan the socket then also receives and sends FD frames; the interface needs an
     MTU of 72).
+
+    ``stamped``: the sender gives each frame its own timestamp (:func:`to_message`'s
+    ``timestamp``), and on the virtual bus the receivers get that one, not the time of
+    the send call.  A simulated drive stamps its feedback with the time it sampled the
+    counts, as a real drive's frame is stamped on arrival right after its sampling: a
+    send delayed by a busy interpreter would otherwise carry the counts of one instant
+    with the time of a later one, and the odometry's plausibility gate would take the
+    travel between them for a glitch.  Other interfaces stamp on arrival themselves.
 
     On socketcan the receive filters are the kernel's.  Other interfaces get none here:
     python-can's software filters would also drop error frames, so the daemon applies
@@ -100,6 +109,8 @@ def open_bus(
         kwargs["can_filters"] = input_filters(filter_ids, filter_masks)
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
+        if stamped:
+            kwargs["preserve_timestamps"] = True
     if fd:
         kwargs["fd"] = True
     if interface == "udp_multicast":
@@ -268,8 +279,11 @@ def bus_fileno(bus: Any) -> int | None:
     return fd if isinstance(fd, int) and fd >= 0 else None
 
 
-def to_message(frame: OutFrame) -> can.Message:
+def to_message(frame: OutFrame, timestamp: float = 0.0) -> can.Message:
+    """The python-can message of ``frame``; ``timestamp`` (s, ``time.time()``'s clock)
+    matters only on a bus opened ``stamped`` (:func:`open_bus`)."""
     return can.Message(
+        timestamp=timestamp,
         arbitration_id=frame.arbitration_id,
         data=frame.data,
         is_extended_id=frame.is_extended_id,

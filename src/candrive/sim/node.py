@@ -88,6 +88,7 @@ class SimNode:
                 filter_ids=frozenset(cmd_ids),
                 filter_masks=masks,
                 fd=fd,
+                stamped=True,
             )
 
         self.bus = open_()
@@ -99,6 +100,7 @@ class SimNode:
         try:
             while not stop.is_set():
                 now = time.monotonic() - t0
+                sampled = time.time()  # the feedback below is the plant's state at ``now``
                 if self.bus is None and now >= retry_at:
                     try:
                         self.bus = open_()
@@ -118,7 +120,7 @@ class SimNode:
                     _, values = fb
                     for f in self.sim.frames(self.peer, values):
                         try:
-                            self.bus.send(to_message(f), timeout=0)
+                            self.bus.send(to_message(f, sampled), timeout=0)
                             self.sent += 1
                             fid = f.arbitration_id
                             self.sent_by_id[fid] = self.sent_by_id.get(fid, 0) + 1
@@ -185,7 +187,8 @@ class SimNode:
         assert self.ecus is not None
         for ident, data in self.ecus.tick(now):
             try:
-                self.bus.send(to_message(OutFrame(ident, data, True)), timeout=0)
+                msg = to_message(OutFrame(ident, data, True), time.time())
+                self.bus.send(msg, timeout=0)
             except (can.CanError, OSError) as e:
                 log.warning("J1939 ECU frame not sent: %s", e)
 

@@ -329,7 +329,8 @@ class OdriveSimNode:
     async def run(self, stop: asyncio.Event) -> int:
         """Run until ``stop`` is set; returns the number of encoder frames sent."""
         ids = frozenset(a.node << 5 | c for a in self.axes.values() for c in _HEARD)
-        self.bus = open_bus(self.interface, self.channel, filter_ids=ids)
+        # stamped: each frame carries the time its values were sampled (open_bus)
+        self.bus = open_bus(self.interface, self.channel, filter_ids=ids, stamped=True)
         t0 = time.monotonic()
         out: IO[str] | None = None
         if self.truth_log is not None:
@@ -341,6 +342,7 @@ class OdriveSimNode:
         try:
             while not stop.is_set():
                 now = time.monotonic() - t0
+                sampled = time.time()  # the frames below are the axes' state at ``now``
                 self.t = now
                 while pending and pending[0].t_s <= now:
                     e = pending.pop(0)
@@ -362,6 +364,7 @@ class OdriveSimNode:
                 if errors:
                     next_err = max(next_err + self.error_rate_s, now)
                 for m in self.frames(now, heartbeat, encoder, errors):
+                    m.timestamp = sampled
                     try:
                         self.bus.send(m, timeout=0)
                     except can.CanError as e:  # a full queue: this frame is lost
