@@ -64,7 +64,18 @@ class Operator(io.TextIOBase):
 def test_umbmark_over_the_bus(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    cfg = rig_config(tmp_path, v_ahead_mps=0.6, v_rot_mps=0.3, max_angular_accel_radps2=4.0)
+    # allow_reverse: a corner overshot (a loop held up near the end of a side: the plant
+    # keeps the last command meanwhile) is backed into, not corrected by turning round.
+    # The half turns there and back would add the wheelbase error twice more to that
+    # run, which UMBmark's model of four turns does not explain (docs/calibrating.md,
+    # "Overshoots"); two CI runs failed so, with the ccw error's x 5 cm off.
+    cfg = rig_config(
+        tmp_path,
+        v_ahead_mps=0.6,
+        v_rot_mps=0.3,
+        max_angular_accel_radps2=4.0,
+        allow_reverse=True,
+    )
     with background(cfg, plant=PLANT) as box:
         ch = box["daemon"].channel
         monkeypatch.setattr("sys.stdin", Operator(box))
